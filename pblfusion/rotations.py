@@ -1,0 +1,90 @@
+"""SO(3) helpers on torch tensors. Quaternions are **w, x, y, z** everywhere in pblfusion.
+
+roma (Brégier 2021) stores quaternions x, y, z, w; every crossing goes through :func:`wxyz_to_xyzw`
+/ :func:`xyzw_to_wxyz`. Numpy-side code uses ``scipy.spatial.transform.Rotation`` with
+``scalar_first=True``. What neither library offers with safe gradients at the singular points
+(geodesic angle at identity, norms at zero) lives here, with tests at exactly those points.
+"""
+
+from __future__ import annotations
+
+import roma
+import torch
+from torch import Tensor
+
+
+def wxyz_to_xyzw(q: Tensor) -> Tensor:
+    """q: (..., 4) w,x,y,z -> (..., 4) x,y,z,w."""
+    return torch.cat([q[..., 1:], q[..., :1]], dim=-1)
+
+
+def xyzw_to_wxyz(q: Tensor) -> Tensor:
+    """q: (..., 4) x,y,z,w -> (..., 4) w,x,y,z."""
+    return torch.cat([q[..., 3:], q[..., :3]], dim=-1)
+
+
+def quat_to_matrix(q_wxyz: Tensor) -> Tensor:
+    """(..., 4) unit quaternion w,x,y,z -> (..., 3, 3) rotation matrix (normalises first)."""
+    q = q_wxyz / q_wxyz.norm(dim=-1, keepdim=True)
+    return roma.unitquat_to_rotmat(wxyz_to_xyzw(q))
+
+
+def matrix_to_quat(R: Tensor) -> Tensor:
+    """(..., 3, 3) rotation matrix -> (..., 4) unit quaternion w,x,y,z with w >= 0."""
+    q = xyzw_to_wxyz(roma.rotmat_to_unitquat(R))
+    return torch.where(q[..., :1] < 0, -q, q)
+
+
+def rotvec_to_matrix(v: Tensor) -> Tensor:
+    """(..., 3) rotation vector (axis * angle, rad) -> (..., 3, 3). Smooth at 0 (roma's Taylor branch)."""
+    return roma.rotvec_to_rotmat(v)
+
+
+def matrix_to_rotvec(R: Tensor) -> Tensor:
+    """(..., 3, 3) -> (..., 3) rotation vector."""
+    return roma.rotmat_to_rotvec(R)
+
+
+def skew(v: Tensor) -> Tensor:
+    """(..., 3) -> (..., 3, 3) with skew(a) @ b == cross(a, b)."""
+    x, y, z = v.unbind(-1)
+    o = torch.zeros_like(x)
+    return torch.stack([o, -z, y, z, o, -x, -y, x, o], dim=-1).reshape(*v.shape[:-1], 3, 3)
+
+
+def vee(S: Tensor) -> Tensor:
+    """(..., 3, 3) -> (..., 3): inverse of :func:`skew` on the antisymmetric part."""
+    return 0.5 * torch.stack([S[..., 2, 1] - S[..., 1, 2], S[..., 0, 2] - S[..., 2, 0],
+                              S[..., 1, 0] - S[..., 0, 1]], dim=-1)
+
+
+def safe_norm(v: Tensor, dim: int = -1, keepdim: bool = False, eps: float = 1e-24) -> Tensor:
+    """Euclidean norm whose gradient is finite (zero) at v == 0."""
+    return torch.sqrt(torch.clamp((v * v).sum(dim=dim, keepdim=keepdim), min=eps))
+
+
+def geodesic_angle(R_a: Tensor, R_b: Tensor) -> Tensor:
+    """Angle (rad, in [0, pi]) of R_a^T R_b; (..., 3, 3) x2 -> (...).
+
+    Uses atan2(|vee(A)|, (tr A - 1)/2) rather than acos((tr A - 1)/2): same value (paper eq. 10), but
+    the gradient stays finite at identity, where acos' derivative is infinite.
+    """
+    A = R_a.transpose(-1, -2) @ R_b
+    s = safe_norm(vee(A))
+    c = 0.5 * (A[..., 0, 0] + A[..., 1, 1] + A[..., 2, 2] - 1.0)
+    return torch.atan2(s, c)
+
+
+def rot_z(psi: Tensor) -> Tensor:
+    """(...) heading angle (rad) -> (..., 3, 3) rotation about the vertical z axis."""
+    c, s = torch.cos(psi), torch.sin(psi)
+    o, i = torch.zeros_like(psi), torch.ones_like(psi)
+    return torch.stack([c, -s, o, s, c, o, o, o, i], dim=-1).reshape(*psi.shape, 3, 3)
+
+
+def quat_slerp(q0: Tensor, q1: Tensor, u: Tensor) -> Tensor:
+    """Spherical linear interpolation of w,x,y,z quaternions; q0, q1: (..., 4), u: (...) in [0, 1]."""
+    # q(u) = q0 * exp(u * log(q0^-1 q1)), via rotation vectors (roma handles the small-angle branch).
+    R0, R1 = quat_to_matrix(q0), quat_to_matrix(q1)
+    rv = matrix_to_rotvec(R0.transpose(-1, -2) @ R1)
+    return matrix_to_quat(R0 @ rotvec_to_matrix(u[..., None] * rv))
