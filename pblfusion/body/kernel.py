@@ -1,59 +1,91 @@
 """The batched forward-kinematics kernel: pure functions of tensors.
 
-The tree is one hinge or slide joint per body (the form pytorch-kinematics parses), bodies sorted so
-that every level of the tree is one contiguous slice. Per body i with parent p(i):
+The MJCF tree is one hinge or slide per body; consecutive bodies of one OpenSim joint form a short
+*chain* ending in a segment. The kernel works in two stages, each vectorised over the batch and over
+all segments at once:
 
-    R_loc_i = A_i + sin(q) B_i + (1 - cos q) C_i      (hinge; A = R_fixed, B = A K, C = A K^2, K = [axis]x)
-    t_loc_i = s_p(i) pos_i + A_i axis_i q             (slide adds its displacement; hinge: s_p(i) pos_i)
-    R_n,i   = R_n,p(i) R_loc_i
-    p_n,i   = p_n,p(i) + R_n,p(i) t_loc_i
-    w_n,i   = w_n,p(i) + R_n,p(i) A_i axis_i qdot      (hinge; slide adds nothing)
+1. Joint chains (local, no tree traversal). For dof k of a segment's chain, with fixed rotation A_k,
+   unit axis a_k and K_k = [a_k]x:
+       R_loc_k = A_k + sin(q) A_k K_k + (1 - cos q) A_k K_k^2      (hinge; Rodrigues: no singular point)
+       t_loc_k = s pos_k + A_k a_k q                               (slide adds its displacement)
+   composed as R_j = R_j R_loc_k, t_j += R_j t_loc_k, v_j += R_j A_k a_k qdot (hinge), giving the
+   joint's rotation, translation and angular velocity in the parent segment's frame. Chains are
+   sorted by length, so dof k touches a contiguous prefix of the segments.
+2. Segment tree, one level per depth (6 levels): R_n = R_n,p R_j, p_n = p_n,p + R_n,p t_j,
+   w_n = w_n,p + R_n,p v_j.
 
-The last line is the exact angular velocity (DESIGN §4): no autodiff through the tree is needed for
-the gyroscope, and it equals ``vee(R^T dR/dt)`` and ``mujoco.mj_objectVelocity``.
-Rodrigues' formula has no singular point, so gradients are finite everywhere (zero angles included).
+The angular velocity is exact (DESIGN §4), with no autodiff through the tree: it equals
+``vee(R^T dR/dt)`` and ``mujoco.mj_objectVelocity``. Gathers use ``index_select`` (its backward,
+``index_add_``, is several times faster on a CPU than advanced indexing's accumulate-put), and the 87
+keypoints are one GEMM over the segment poses.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import torch
 from torch import Tensor
+
+
+def take(x: Tensor, dim: int, idx: Tensor) -> Tensor:
+    """``x`` indexed by ``idx`` along ``dim`` via index_select (its backward, index_add, is much faster
+    on a CPU than advanced indexing's accumulate-put)."""
+    return torch.index_select(x, dim, idx)
+
+
+def mm3(A: Tensor, B: Tensor) -> Tensor:
+    """(..., 3, 3) @ (..., 3, 3)."""
+    return A @ B
+
+
+def mv3(A: Tensor, v: Tensor) -> Tensor:
+    """(..., 3, 3) @ (..., 3)."""
+    return (A @ v[..., None])[..., 0]
+
+
+def mtv3(A: Tensor, v: Tensor) -> Tensor:
+    """(..., 3, 3)^T @ (..., 3)."""
+    return (A.transpose(-1, -2) @ v[..., None])[..., 0]
 
 
 @dataclass(frozen=True)
 class Tree:
     """Constant description of the kinematic tree (tensors of one dtype/device).
 
-    N bodies (one dof each), S segments, K keypoints, G scale parameters.
+    S segments, L = longest joint chain, K keypoints. Segments appear in three orders: *chain order*
+    (by chain length, descending), *depth order* (tree levels contiguous) and the public
+    SEGMENT_NAMES order.
     """
 
-    levels: tuple[tuple[int, int], ...]  # [start, stop) slice of bodies per depth level
-    parent: Tensor        # (N,) long, -1 for the root (its parent is the world)
-    dof: Tensor           # (N,) long, column of q driving body i
-    is_hinge: Tensor      # (N,) bool
-    pos: Tensor           # (N, 3) body origin in the parent frame, unscaled
-    A: Tensor             # (N, 3, 3) fixed rotation of the body in its parent
-    B: Tensor             # (N, 3, 3) A [axis]x   (zero for slides)
-    C: Tensor             # (N, 3, 3) A [axis]x^2 (zero for slides)
-    axis_p: Tensor        # (N, 3) A axis: the joint axis in the parent's frame
-    offset_segment: Tensor  # (N,) long, segment whose scale scales pos (the parent's segment)
-    segment_body: Tensor  # (S,) long, body index of each segment
-    site_segment: Tensor  # (K,) long
-    site_pos: Tensor      # (K, 3) unscaled site offsets in the segment frame
-    scale_group: Tensor   # (S,) long, scale parameter of each segment besides 'overall' (G = none)
-    root_R: Tensor        # (3, 3) world rotation of the root's parent frame (identity: MJCF world)
+    chain_len: tuple[int, ...]   # n_k: number of segments (a chain-order prefix) with a dof at step k
+    levels: tuple[tuple[int, int], ...]  # depth-order [start, stop) per tree level
+    dof: Tensor            # (S, L) long, column of q for chain slot (segment, k); chain order
+    is_hinge: Tensor       # (S, L) bool
+    A: Tensor              # (S, L, 3, 3) fixed rotation of the dof body in its parent
+    B: Tensor              # (S, L, 3, 3) A K (zero for slides)
+    C: Tensor              # (S, L, 3, 3) A K^2 (zero for slides)
+    axis_slide: Tensor     # (S, L, 3) A a for slides (the axis in the dof body's parent frame), else 0
+    axis_hinge: Tensor     # (S, L, 3) A a for hinges, else 0
+    slot_dof: Tensor       # (D,) long: q column of every chain slot, step-major (k, then segment)
+    slot_pos_segment: Tensor  # (D,) long: pos_segment in the same slot order
+    pos: Tensor            # (S, L, 3) dof body origin in its parent, unscaled
+    pos_segment: Tensor    # (S, L) long, public index of the segment whose scale scales pos
+    chain_to_depth: Tensor  # (S,) long: depth-order position i holds chain-order segment chain_to_depth[i]
+    parent_in_level: Tensor  # (S,) long, depth order: parent's index inside the previous level
+    depth_to_public: Tensor  # (S,) long: public segment j is depth-order segment depth_to_public[j]
+    public_to_chain: Tensor  # (S,) long: chain-order position i is public segment public_to_chain[i]
+    site_segment: Tensor   # (K,) long, public index
+    site_pos: Tensor       # (K, 3) unscaled site offsets in the segment frame
+    scale_group: Tensor    # (S,) long, public order: scale parameter besides 'overall' (G = none)
 
     def to(self, dtype: torch.dtype, device: torch.device | str | None = None) -> "Tree":
         kw = {}
-        for k, v in self.__dict__.items():
-            if isinstance(v, Tensor) and v.is_floating_point():
-                kw[k] = v.to(dtype=dtype, device=device)
-            elif isinstance(v, Tensor):
-                kw[k] = v.to(device=device)
-            else:
-                kw[k] = v
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, Tensor):
+                v = v.to(dtype=dtype, device=device) if v.is_floating_point() else v.to(device=device)
+            kw[f.name] = v
         return Tree(**kw)
 
 
@@ -62,68 +94,90 @@ def forward_kinematics(tree: Tree, q: Tensor, qdot: Tensor | None = None,
     """Batched FK.
 
     Args:
-        q: (B, N) coordinates in dof order (radians / metres).
-        qdot: (B, N) coordinate rates, or None.
-        seg_scale: (S,) or (B, S) per-segment scale, or None (= unscaled).
+        q: (B, D) coordinates (radians / metres), D = number of dofs.
+        qdot: (B, D) coordinate rates, or None.
+        seg_scale: (S,) or (B, S) per-segment isotropic scale (public order), or None (= unscaled).
         marker_offsets: (K, 3) or (B, K, 3) metres in segment axes, added after scaling, or None.
 
     Returns:
-        keypoints (B, K, 3) world, R_nb (B, S, 3, 3), p_nb (B, S, 3), w_b (B, S, 3) or None
-        (segment angular velocity in segment axes).
+        keypoints (B, K, 3) world; R_nb (B, S, 3, 3); p_nb (B, S, 3); w_b (B, S, 3) segment angular
+        velocity in segment axes, or None. Segments in public order.
     """
-    Bsz, N = q.shape[0], tree.parent.shape[0]
-    qd = q[:, tree.dof]                                   # (B, N)
-    s, c = torch.sin(qd), torch.cos(qd)
-    hinge = tree.is_hinge
-    s = torch.where(hinge, s, torch.zeros_like(s))
-    omc = torch.where(hinge, 1.0 - c, torch.zeros_like(c))
-    R_loc = tree.A + s[..., None, None] * tree.B + omc[..., None, None] * tree.C   # (B, N, 3, 3)
-
-    if seg_scale is None:
-        pos = tree.pos.expand(Bsz, N, 3)
-    else:
-        pos = tree.pos * seg_scale[..., tree.offset_segment, None]                  # (B|1, N, 3)
-        pos = pos.expand(Bsz, N, 3)
-    slide_q = torch.where(hinge, torch.zeros_like(qd), qd)
-    t_loc = pos + tree.axis_p * slide_q[..., None]                                 # (B, N, 3)
-    if qdot is not None:
-        qdd = torch.where(hinge, qdot[:, tree.dof], torch.zeros_like(qd))
-        v_loc = tree.axis_p * qdd[..., None]                                       # (B, N, 3)
-        cols = torch.stack([t_loc, v_loc], dim=-1)                                 # (B, N, 3, 2)
-    else:
-        cols = t_loc[..., None]                                                    # (B, N, 3, 1)
-
-    Rs, Ts = [], []  # per level: (B, n, 3, 3), (B, n, 3, 1|2) world translation (and angular vel.)
-    for li, (a, b) in enumerate(tree.levels):
-        if li == 0:
-            Rp = tree.root_R.expand(Bsz, b - a, 3, 3)
-            R = Rp @ R_loc[:, a:b]
-            T = Rp @ cols[:, a:b]
+    Bsz = q.shape[0]
+    # ---- stage 1: joint chains, chain order -------------------------------------------------------
+    # One gather of every chain slot's coordinate (slot order: step k, then segment), split per step;
+    # split/cat instead of slicing keeps the backward free of zero-fills.
+    sizes = list(tree.chain_len)
+    q_steps = take(q, 1, tree.slot_dof).split(sizes, dim=1)
+    qd_steps = take(qdot, 1, tree.slot_dof).split(sizes, dim=1) if qdot is not None else None
+    sc_steps = (take(seg_scale, -1, tree.slot_pos_segment).split(sizes, dim=-1)
+                if seg_scale is not None else None)
+    # t (translation) and v (angular velocity) share every rotation they are multiplied by, so they
+    # travel together as the columns of one (B, n, 3, 1|2) tensor: one bmm per product, not two.
+    R = TV = None
+    done_R, done_TV = [], []
+    for k, n in enumerate(sizes):
+        if k > 0 and n < sizes[k - 1]:  # segments [n, n_prev) finished at step k-1
+            m = sizes[k - 1] - n
+            R, Rd = R.split([n, m], dim=1)
+            TV, TVd = TV.split([n, m], dim=1)
+            done_R.append(Rd), done_TV.append(TVd)
+        qk = q_steps[k]                                                  # (B, n)
+        # B = C = 0 for slides, so no mask is needed on the rotation
+        R_loc = tree.A[:n, k] + torch.sin(qk)[..., None, None] * tree.B[:n, k] \
+            + (1.0 - torch.cos(qk))[..., None, None] * tree.C[:n, k]
+        pos = tree.pos[:n, k]
+        if sc_steps is not None:
+            pos = pos * sc_steps[k][..., None]
+        t_loc = (pos + tree.axis_slide[:n, k] * qk[..., None]).expand(Bsz, n, 3)   # (B, n, 3)
+        if qd_steps is not None:
+            TV_loc = torch.stack([t_loc, tree.axis_hinge[:n, k] * qd_steps[k][..., None]], dim=-1)
         else:
-            # bodies are sorted by depth, so every parent lies in the previous level
-            par = tree.parent[a:b] - tree.levels[li - 1][0]
-            Rp = Rs[-1][:, par]
-            R = Rp @ R_loc[:, a:b]
-            T = Ts[-1][:, par] + Rp @ cols[:, a:b]
-        Rs.append(R)
-        Ts.append(T)
-    R_n = torch.cat(Rs, dim=1)                                                     # (B, N, 3, 3)
-    T_n = torch.cat(Ts, dim=1)
+            TV_loc = t_loc[..., None]
+        if k == 0:
+            R, TV = R_loc, TV_loc
+        else:
+            TV = TV + R @ TV_loc
+            R = R @ R_loc
+    done_R.append(R), done_TV.append(TV)
+    # chain order, then depth order
+    c2d = tree.chain_to_depth
+    R_j = take(torch.cat(done_R[::-1], dim=1), 1, c2d)
+    TV_j = take(torch.cat(done_TV[::-1], dim=1), 1, c2d)
 
-    seg = tree.segment_body
-    R_nb = R_n[:, seg]                                                             # (B, S, 3, 3)
-    p_nb = T_n[:, seg, :, 0]                                                       # (B, S, 3)
-    w_b = None
-    if qdot is not None:
-        w_n = T_n[:, seg, :, 1]
-        w_b = (R_nb.transpose(-1, -2) @ w_n[..., None])[..., 0]
+    # ---- stage 2: segment tree, depth order -------------------------------------------------------
+    lsz = [b - a for a, b in tree.levels]
+    R_l, TV_l = R_j.split(lsz, dim=1), TV_j.split(lsz, dim=1)
+    Rs, TVs = [R_l[0]], [TV_l[0]]
+    for li in range(1, len(lsz)):
+        a, b = tree.levels[li]
+        par = tree.parent_in_level[a:b]
+        Rp = take(Rs[-1], 1, par)
+        TVs.append(take(TVs[-1], 1, par) + Rp @ TV_l[li])
+        Rs.append(Rp @ R_l[li])
+    d2p = tree.depth_to_public
+    R_nb = take(torch.cat(Rs, dim=1), 1, d2p)                           # (B, S, 3, 3)
+    TV_n = take(torch.cat(TVs, dim=1), 1, d2p)
+    p_nb = TV_n[..., 0]
+    w_b = mtv3(R_nb, TV_n[..., 1]) if qdot is not None else None
 
+    # ---- keypoints ----------------------------------------------------------------------------------
+    ss = tree.site_segment
     site_pos = tree.site_pos
     if seg_scale is not None:
-        site_pos = site_pos * seg_scale[..., tree.site_segment, None]
+        site_pos = site_pos * take(seg_scale, -1, ss)[..., None]
     if marker_offsets is not None:
         site_pos = site_pos + marker_offsets
-    site_pos = site_pos.expand(Bsz, *tree.site_pos.shape)
-    Rk = R_nb[:, tree.site_segment]                                                # (B, K, 3, 3)
-    keypoints = p_nb[:, tree.site_segment] + (Rk @ site_pos[..., None])[..., 0]
+    if site_pos.dim() == 2:
+        # Shared site positions: keypoints are one linear map of the segment poses [R | p], i.e. a
+        # single GEMM (B*3, S*4) @ (S*4, K) instead of gathering a 3x3 matrix per keypoint.
+        K, S = site_pos.shape[0], R_nb.shape[1]
+        M = torch.zeros(K, S, 4, dtype=site_pos.dtype, device=site_pos.device)
+        M = M.index_put((torch.arange(K, device=ss.device), ss),
+                        torch.cat([site_pos, torch.ones_like(site_pos[:, :1])], dim=-1))
+        T = torch.cat([R_nb, p_nb[..., None]], dim=-1)                   # (B, S, 3, 4)
+        keypoints = (T.permute(0, 2, 1, 3).reshape(-1, S * 4) @ M.reshape(K, S * 4).T)
+        keypoints = keypoints.reshape(-1, 3, K).transpose(1, 2)
+    else:
+        keypoints = take(p_nb, 1, ss) + mv3(take(R_nb, 1, ss), site_pos)
     return keypoints, R_nb, p_nb, w_b

@@ -104,14 +104,7 @@ def _tree_from_chain(chain, mj) -> tuple[kernel.Tree, list[str]]:
             walk(ch, ch.name, depth + 1)
 
     walk(chain._root, None, 0)
-    bodies.sort(key=lambda b: b[0])  # stable: keeps XML order inside a level
-    names = [b[1] for b in bodies]
-    index = {n: i for i, n in enumerate(names)}
-    levels, start = [], 0
-    for d in range(bodies[-1][0] + 1):
-        n = sum(1 for b in bodies if b[0] == d)
-        levels.append((start, start + n))
-        start += n
+    byname = {b[1]: b for b in bodies}
 
     def segment_of(body: str) -> str:
         return body.split("__")[0]
@@ -119,37 +112,83 @@ def _tree_from_chain(chain, mj) -> tuple[kernel.Tree, list[str]]:
     for b in bodies:
         if segment_of(b[1]) not in seg_set:
             raise ValueError(f"body {b[1]!r} belongs to no segment of {SEGMENT_NAMES}")
-    seg_index = {s: i for i, s in enumerate(SEGMENT_NAMES)}
-    axes = torch.stack([b[5] / b[5].norm() for b in bodies])
-    A = torch.stack([b[4] for b in bodies])
-    K = torch.zeros(len(bodies), 3, 3, dtype=torch.float64)
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -axes[:, 2], axes[:, 1], -axes[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = axes[:, 2], -axes[:, 1], axes[:, 0]
-    hinge = torch.tensor([b[6] == "revolute" for b in bodies])
-    Bm = torch.where(hinge[:, None, None], A @ K, torch.zeros_like(A))
-    Cm = torch.where(hinge[:, None, None], A @ K @ K, torch.zeros_like(A))
-    G = len(SCALE_NAMES)
-    group = [G if SEGMENT_SCALE_GROUP[s] is None else SCALE_NAMES.index(SEGMENT_SCALE_GROUP[s])
-             for s in SEGMENT_NAMES]
-    tree = kernel.Tree(
-        levels=tuple(levels),
-        parent=torch.tensor([index[b[2]] if b[2] is not None else -1 for b in bodies]),
-        dof=torch.tensor([COORDINATE_NAMES.index(b[7]) for b in bodies]),
-        is_hinge=hinge,
-        pos=torch.stack([b[3] for b in bodies]),
-        A=A, B=Bm, C=Cm,
-        axis_p=(A @ axes[..., None])[..., 0],
-        offset_segment=torch.tensor([seg_index[segment_of(b[2])] if b[2] else 0 for b in bodies]),
-        segment_body=torch.tensor([index[s] for s in SEGMENT_NAMES]),
-        site_segment=torch.tensor([seg_index[segment_of(sites[k][0])] for k in KEYPOINT_NAMES]),
-        site_pos=torch.stack([sites[k][1] for k in KEYPOINT_NAMES]),
-        scale_group=torch.tensor(group),
-        root_R=torch.eye(3, dtype=torch.float64),
-    )
     for k in KEYPOINT_NAMES:  # sites must hang on the segment body itself, not on a dof body
         if sites[k][0] not in seg_set:
             raise ValueError(f"site {k!r} is attached to {sites[k][0]!r}, not to a segment body")
-    return tree, names
+
+    # Each segment's chain: its dof bodies from the joint's first dof down to the segment body.
+    chains, parent_seg = {}, {}
+    for sname in SEGMENT_NAMES:
+        c, cur = [], sname
+        while cur is not None and segment_of(cur) == sname:
+            c.append(byname[cur])
+            cur = byname[cur][2]
+        chains[sname] = c[::-1]
+        parent_seg[sname] = None if cur is None else segment_of(cur)
+    pub = {n: i for i, n in enumerate(SEGMENT_NAMES)}
+    # chain order: longest chain first (stable), so dof k of every chain is a contiguous prefix
+    chain_order = sorted(SEGMENT_NAMES, key=lambda n: -len(chains[n]))
+    L = len(chains[chain_order[0]])
+    chain_len = tuple(sum(1 for n in chain_order if len(chains[n]) > k) for k in range(L))
+    # depth order: tree levels contiguous
+    depth = {}
+    for n in SEGMENT_NAMES:
+        d, cur = 0, n
+        while parent_seg[cur] is not None:
+            d, cur = d + 1, parent_seg[cur]
+        depth[n] = d
+    depth_order = sorted(SEGMENT_NAMES, key=lambda n: depth[n])
+    levels, start = [], 0
+    for d in range(max(depth.values()) + 1):
+        cnt = sum(1 for n in depth_order if depth[n] == d)
+        levels.append((start, start + cnt))
+        start += cnt
+    if parent_seg[depth_order[0]] is not None or levels[0] != (0, 1):
+        raise ValueError("the model must have a single root segment")
+
+    S = len(SEGMENT_NAMES)
+    dof = torch.zeros(S, L, dtype=torch.long)
+    hinge = torch.zeros(S, L, dtype=torch.bool)
+    A = torch.eye(3, dtype=torch.float64).repeat(S, L, 1, 1)
+    axes = torch.zeros(S, L, 3, dtype=torch.float64)
+    pos = torch.zeros(S, L, 3, dtype=torch.float64)
+    pos_segment = torch.zeros(S, L, dtype=torch.long)
+    for i, n in enumerate(chain_order):
+        for k, b in enumerate(chains[n]):
+            dof[i, k] = COORDINATE_NAMES.index(b[7])
+            hinge[i, k] = b[6] == "revolute"
+            A[i, k], axes[i, k], pos[i, k] = b[4], b[5] / b[5].norm(), b[3]
+            par = b[2]
+            pos_segment[i, k] = pub[segment_of(par)] if par is not None else pub[n]
+    K = torch.zeros(S, L, 3, 3, dtype=torch.float64)
+    ax, ay, az = axes.unbind(-1)
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -az, ay, -ax
+    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = az, -ay, ax
+    h = hinge[..., None, None]
+    G = len(SCALE_NAMES)
+    tree = kernel.Tree(
+        chain_len=chain_len,
+        levels=tuple(levels),
+        dof=dof, is_hinge=hinge, A=A,
+        B=torch.where(h, A @ K, torch.zeros_like(A)),
+        C=torch.where(h, A @ K @ K, torch.zeros_like(A)),
+        axis_slide=torch.where(hinge[..., None], 0.0, (A @ axes[..., None])[..., 0]),
+        axis_hinge=torch.where(hinge[..., None], (A @ axes[..., None])[..., 0], 0.0),
+        slot_dof=torch.cat([dof[:n, k] for k, n in enumerate(chain_len)]),
+        slot_pos_segment=torch.cat([pos_segment[:n, k] for k, n in enumerate(chain_len)]),
+        pos=pos, pos_segment=pos_segment,
+        chain_to_depth=torch.tensor([chain_order.index(n) for n in depth_order]),
+        parent_in_level=torch.tensor(
+            [0 if depth[n] == 0 else depth_order.index(parent_seg[n]) - levels[depth[n] - 1][0]
+             for n in depth_order]),
+        depth_to_public=torch.tensor([depth_order.index(n) for n in SEGMENT_NAMES]),
+        public_to_chain=torch.tensor([pub[n] for n in chain_order]),
+        site_segment=torch.tensor([pub[segment_of(sites[k][0])] for k in KEYPOINT_NAMES]),
+        site_pos=torch.stack([sites[k][1] for k in KEYPOINT_NAMES]),
+        scale_group=torch.tensor([G if SEGMENT_SCALE_GROUP[n] is None else SCALE_NAMES.index(SEGMENT_SCALE_GROUP[n])
+                                  for n in SEGMENT_NAMES]),
+    )
+    return tree, [b[1] for b in bodies]
 
 
 class BodyModel(nn.Module):
@@ -245,7 +284,8 @@ class BodyModel(nn.Module):
                  f"  {len(COORDINATE_NAMES)} coordinates, {len(SEGMENT_NAMES)} segments, "
                  f"{len(KEYPOINT_NAMES)} keypoints, {len(SCALE_NAMES)} scale groups "
                  f"({', '.join(SCALE_NAMES)})",
-                 f"  kinematic tree: {len(self.body_names)} one-dof bodies in {len(self._tree64.levels)} levels",
+                 f"  kinematic tree: {len(self.body_names)} one-dof bodies; {len(SEGMENT_NAMES)} segments in "
+                 f"{len(self._tree64.levels)} levels, joint chains up to {len(self._tree64.chain_len)} dofs",
                  f"  standing: pelvis origin {self.standing_pelvis_height:.3f} m above the lowest keypoint"]
         kin = self(self.neutral_pose(torch.float64)[None])
         z = kin.keypoints[0, :, 2]
