@@ -227,3 +227,16 @@ def test_bad_input(body):
         body(torch.zeros(2, 40), marker_offsets=torch.zeros(86, 3))
     with pytest.raises(ValueError, match="qdot"):
         body(torch.zeros(2, 40), qdot=torch.zeros(3, 40))
+
+
+def test_segment_kinematics_subtree_equals_full_model(body):
+    q = random_poses(body, 4, 15)
+    qdot = torch.randn(4, 40, dtype=torch.float64)
+    scale = torch.tensor([1.05, 0.97, 1.08, 0.93, 1.02, 1.1, 0.9, 1.04], dtype=torch.float64)
+    full = body(q, qdot, scale)
+    segs = ("tibia_r", "femur_r", "talus_l")
+    R, w = body.segment_kinematics(q, segs, qdot, scale)
+    idx = [SEGMENT_NAMES.index(s) for s in segs]
+    assert torch.allclose(R, full.segment_rotations[:, idx], atol=1e-12)
+    assert torch.allclose(w, full.segment_angular_velocity[:, idx], atol=1e-12)
+    assert len(body.subtree(segs, torch.float64, "cpu").segment_index) < 21

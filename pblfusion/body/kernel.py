@@ -78,6 +78,7 @@ class Tree:
     site_segment: Tensor   # (K,) long, public index
     site_pos: Tensor       # (K, 3) unscaled site offsets in the segment frame
     scale_group: Tensor    # (S,) long, public order: scale parameter besides 'overall' (G = none)
+    segment_index: Tensor  # (S,) long: index of each public segment in names.SEGMENT_NAMES
 
     def to(self, dtype: torch.dtype, device: torch.device | str | None = None) -> "Tree":
         kw = {}
@@ -168,7 +169,9 @@ def forward_kinematics(tree: Tree, q: Tensor, qdot: Tensor | None = None,
         site_pos = site_pos * take(seg_scale, -1, ss)[..., None]
     if marker_offsets is not None:
         site_pos = site_pos + marker_offsets
-    if site_pos.dim() == 2:
+    if site_pos.shape[-2] == 0:
+        keypoints = p_nb.new_zeros(Bsz, 0, 3)
+    elif site_pos.dim() == 2:
         # Shared site positions: keypoints are one linear map of the segment poses [R | p], i.e. a
         # single GEMM (B*3, S*4) @ (S*4, K) instead of gathering a 3x3 matrix per keypoint.
         K, S = site_pos.shape[0], R_nb.shape[1]

@@ -67,13 +67,16 @@ def _mj_rotation(quat_wxyz) -> Tensor:
     return torch.tensor(R.reshape(3, 3))
 
 
-def _tree_from_chain(chain, mj) -> tuple[kernel.Tree, list[str]]:
+def _tree_from_chain(chain, mj, segments: tuple[str, ...] | None = None) -> tuple[kernel.Tree, list[str]]:
     """Flatten pytorch-kinematics' frame tree into the kernel's level-sorted arrays.
 
     The structure (parents, joint types, joint names, site attachment) is pytorch-kinematics'. The
     numbers are read from the compiled ``mujoco.MjModel`` ``mj`` in float64, because pytorch-kinematics
     0.10 builds its ``Transform3d`` offsets in float32 at parse time (1.4e-8 m error against
     ``mj_kinematics``, measured); the two are checked against each other here.
+
+    ``segments`` restricts the tree to those segments and their ancestors (no keypoints): the IMU
+    predictions need only pelvis -> femur -> tibia, a seventh of the full tree's work.
     """
     bodies = []  # (depth, name, parent_name, pos, R, axis, joint_type, coordinate)
     sites = {}   # site name -> (body name, pos)
@@ -125,19 +128,29 @@ def _tree_from_chain(chain, mj) -> tuple[kernel.Tree, list[str]]:
             cur = byname[cur][2]
         chains[sname] = c[::-1]
         parent_seg[sname] = None if cur is None else segment_of(cur)
-    pub = {n: i for i, n in enumerate(SEGMENT_NAMES)}
+    if segments is None:
+        keep = list(SEGMENT_NAMES)
+    else:
+        want = set()
+        for n in segments:
+            while n is not None:
+                want.add(n)
+                n = parent_seg[n]
+        keep = [n for n in SEGMENT_NAMES if n in want]
+    site_names = KEYPOINT_NAMES if segments is None else ()
+    pub = {n: i for i, n in enumerate(keep)}
     # chain order: longest chain first (stable), so dof k of every chain is a contiguous prefix
-    chain_order = sorted(SEGMENT_NAMES, key=lambda n: -len(chains[n]))
+    chain_order = sorted(keep, key=lambda n: -len(chains[n]))
     L = len(chains[chain_order[0]])
     chain_len = tuple(sum(1 for n in chain_order if len(chains[n]) > k) for k in range(L))
     # depth order: tree levels contiguous
     depth = {}
-    for n in SEGMENT_NAMES:
+    for n in keep:
         d, cur = 0, n
         while parent_seg[cur] is not None:
             d, cur = d + 1, parent_seg[cur]
         depth[n] = d
-    depth_order = sorted(SEGMENT_NAMES, key=lambda n: depth[n])
+    depth_order = sorted(keep, key=lambda n: depth[n])
     levels, start = [], 0
     for d in range(max(depth.values()) + 1):
         cnt = sum(1 for n in depth_order if depth[n] == d)
@@ -146,7 +159,7 @@ def _tree_from_chain(chain, mj) -> tuple[kernel.Tree, list[str]]:
     if parent_seg[depth_order[0]] is not None or levels[0] != (0, 1):
         raise ValueError("the model must have a single root segment")
 
-    S = len(SEGMENT_NAMES)
+    S = len(keep)
     dof = torch.zeros(S, L, dtype=torch.long)
     hinge = torch.zeros(S, L, dtype=torch.bool)
     A = torch.eye(3, dtype=torch.float64).repeat(S, L, 1, 1)
@@ -181,12 +194,14 @@ def _tree_from_chain(chain, mj) -> tuple[kernel.Tree, list[str]]:
         parent_in_level=torch.tensor(
             [0 if depth[n] == 0 else depth_order.index(parent_seg[n]) - levels[depth[n] - 1][0]
              for n in depth_order]),
-        depth_to_public=torch.tensor([depth_order.index(n) for n in SEGMENT_NAMES]),
+        depth_to_public=torch.tensor([depth_order.index(n) for n in keep]),
         public_to_chain=torch.tensor([pub[n] for n in chain_order]),
-        site_segment=torch.tensor([pub[segment_of(sites[k][0])] for k in KEYPOINT_NAMES]),
-        site_pos=torch.stack([sites[k][1] for k in KEYPOINT_NAMES]),
+        site_segment=torch.tensor([pub[segment_of(sites[k][0])] for k in site_names], dtype=torch.long),
+        site_pos=(torch.stack([sites[k][1] for k in site_names]) if site_names
+                  else torch.zeros(0, 3, dtype=torch.float64)),
         scale_group=torch.tensor([G if SEGMENT_SCALE_GROUP[n] is None else SCALE_NAMES.index(SEGMENT_SCALE_GROUP[n])
-                                  for n in SEGMENT_NAMES]),
+                                  for n in keep]),
+        segment_index=torch.tensor([SEGMENT_NAMES.index(n) for n in keep]),
     )
     return tree, [b[1] for b in bodies]
 
@@ -214,8 +229,10 @@ class BodyModel(nn.Module):
         import mujoco
 
         m = mujoco.MjModel.from_xml_string(xml)
+        self._mj = m
         self._tree64, self.body_names = _tree_from_chain(self.pk_chain, m)
         self._trees: dict = {}
+        self._subtrees64: dict = {}
         self.coordinate_ranges = torch.tensor(
             np.stack([m.joint(n).range for n in COORDINATE_NAMES]), dtype=torch.float64)  #: (40, 2)
         self.is_translation = torch.tensor([n in TRANSLATION_COORDINATES for n in COORDINATE_NAMES])
@@ -233,6 +250,47 @@ class BodyModel(nn.Module):
         if key not in self._trees:
             self._trees[key] = self._tree64.to(dtype, device)
         return self._trees[key]
+
+    def subtree(self, segments: tuple[str, ...], dtype: torch.dtype, device) -> kernel.Tree:
+        """The tree restricted to ``segments`` and their ancestors (cached)."""
+        segments = tuple(segments)
+        if segments not in self._subtrees64:
+            bad = [s for s in segments if s not in SEGMENT_NAMES]
+            if bad:
+                raise ValueError(f"unknown segments {bad}; the model has {SEGMENT_NAMES}")
+            self._subtrees64[segments] = _tree_from_chain(self.pk_chain, self._mj, segments)[0]
+        key = (segments, dtype, str(device))
+        if key not in self._trees:
+            self._trees[key] = self._subtrees64[segments].to(dtype, device)
+        return self._trees[key]
+
+    def segment_kinematics(self, q: Tensor, segments: tuple[str, ...], qdot: Tensor | None = None,
+                           scale: Tensor | None = None) -> tuple[Tensor, Tensor | None]:
+        """Rotations R_nb (..., M, 3, 3) and angular velocities w_b (..., M, 3) of ``segments`` only.
+
+        Same numbers as :meth:`forward` for those segments, on the smallest tree that reaches them.
+        """
+        _check(q, "q", (40,))
+        lead = q.shape[:-1]
+        t = self.subtree(tuple(segments), q.dtype, q.device)
+        Bsz = int(np.prod(lead)) if len(lead) else 1
+        seg = None
+        if scale is not None:
+            _check(scale, "scale", (8,))
+            seg = torch.index_select(self.segment_scales(scale.to(q.dtype)), -1, t.segment_index)
+            if seg.dim() > 1:
+                seg = seg.expand(*lead, seg.shape[-1]).reshape(Bsz, -1)
+        qd = None
+        if qdot is not None:
+            _check(qdot, "qdot", (40,))
+            qd = qdot.reshape(Bsz, 40)
+        _, R, _, w = kernel.forward_kinematics(t, q.reshape(Bsz, 40), qd, seg, None)
+        pick = torch.tensor([list(SEGMENT_NAMES[i] for i in t.segment_index).index(s) for s in segments])
+        R = R[:, pick]
+        R = R.reshape(*lead, len(segments), 3, 3)
+        if w is not None:
+            w = w[:, pick].reshape(*lead, len(segments), 3)
+        return R, w
 
     def neutral_pose(self, dtype: torch.dtype = torch.float32) -> Tensor:
         """(40,) zero pose standing with the lowest keypoint at z = 0."""
