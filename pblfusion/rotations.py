@@ -35,9 +35,23 @@ def matrix_to_quat(R: Tensor) -> Tensor:
     return torch.where(q[..., :1] < 0, -q, q)
 
 
-def rotvec_to_matrix(v: Tensor) -> Tensor:
-    """(..., 3) rotation vector (axis * angle, rad) -> (..., 3, 3). Smooth at 0 (roma's Taylor branch)."""
-    return roma.rotvec_to_rotmat(v)
+def rotvec_to_matrix(v: Tensor, eps: float = 1e-6) -> Tensor:
+    """(..., 3) rotation vector (axis * angle, rad) -> (..., 3, 3): ``I + a K + b K^2``.
+
+    a = sin(t)/t and b = (1 - cos t)/t^2 are evaluated as functions of t^2 = v.v with a Taylor branch
+    below ``eps`` whose other branch never sees t^2 = 0, so both reverse-mode gradients and
+    forward-mode (torch.func.jvp) tangents are finite at v = 0. (roma.rotvec_to_rotmat is fine in
+    reverse mode but its jvp at exactly 0 is NaN: measured, tests/test_rotations.py.)
+    """
+    x = (v * v).sum(-1)
+    small = x < eps
+    xs = torch.where(small, torch.ones_like(x), x)
+    t = torch.sqrt(xs)
+    a = torch.where(small, 1.0 - x / 6.0 + x * x / 120.0, torch.sin(t) / t)
+    b = torch.where(small, 0.5 - x / 24.0 + x * x / 720.0, (1.0 - torch.cos(t)) / xs)
+    K = skew(v)
+    eye = torch.eye(3, dtype=v.dtype, device=v.device).expand(K.shape)
+    return eye + a[..., None, None] * K + b[..., None, None] * (K @ K)
 
 
 def matrix_to_rotvec(R: Tensor) -> Tensor:

@@ -1,0 +1,3 @@
+# No experiment: fit the recording as it is.
+name: none
+occlusion_fraction: 0.5

@@ -1,0 +1,37 @@
+# python -m pblfusion.fit — fit one trial. Every value is checked against pblfusion/config.py.
+defaults:
+  - fit_schema
+  - trajectory: spline        # spline | mlp (the paper's implicit MLP); see docs/decisions.md
+  - loss: default
+  - anneal: cosine            # constant | linear | cosine | step
+  - optim: default
+  - experiment: none          # none | occlusion
+  - _self_
+
+# trial.dir: a trial directory; null = the bundled sample (pblfusion/data/sample_trial).
+# +trial=NAME merges conf/trial/NAME.yaml here.
+trial:
+  dir: null
+  name: sample
+
+seed: 0                       # seeds the network init and the per-step random samples
+
+fit:
+  mode: fusion                # video: keypoints + reprojection + phone gyro/attitude; fusion: + IMUs
+  steps: 1500                 # optimisation steps (paper: 20,000 on a GPU; see docs/decisions.md)
+  samples_per_stream: 500     # random samples of every stream per step (paper §II.J: 500)
+  resume: false               # continue from <run dir>/checkpoint.pt
+  skip_if_done: true          # a run dir whose summary.json says "ok" is skipped (idempotent sweeps)
+  checkpoint_every: 250       # steps between checkpoints (Ctrl-C also writes one)
+  threads: 2                  # torch CPU threads
+  progress: true              # tqdm progress bar with the current loss terms
+  residual_chunk: 2048        # samples per chunk when computing the Table I residuals
+
+hydra:
+  job:
+    chdir: false
+  run:
+    dir: outputs/fit/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: multirun/fit/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.override_dirname}

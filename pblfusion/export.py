@@ -1,0 +1,127 @@
+"""Writers for a fit's outputs: CSV, OpenSim .mot, JSON, YAML, PNG — every one atomic.
+
+Each file is written to a temporary name in the same directory and moved into place with
+``os.replace``, so a reader (or an interrupted job) never sees a half-written file.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import pandas as pd
+import yaml
+
+from .body.names import COORDINATE_NAMES, TRANSLATION_COORDINATES
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
+    """Call ``write(tmp_path)`` then move the result to ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _json_safe(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return None if not math.isfinite(float(x)) else float(x)
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def write_json(path, obj: Any) -> Path:
+    return atomic_write(path, lambda p: p.write_text(json.dumps(_json_safe(obj), indent=2) + "\n"))
+
+
+def write_yaml(path, obj: Any) -> Path:
+    return atomic_write(path, lambda p: p.write_text(yaml.safe_dump(_json_safe(obj), sort_keys=False)))
+
+
+def write_text(path, text: str) -> Path:
+    return atomic_write(path, lambda p: p.write_text(text))
+
+
+def coordinates_frame(t: np.ndarray, q: np.ndarray) -> pd.DataFrame:
+    """time + 40 coordinates; rotations in degrees, translations in metres."""
+    out = {"time": t}
+    for i, n in enumerate(COORDINATE_NAMES):
+        out[n] = q[:, i] if n in TRANSLATION_COORDINATES else np.degrees(q[:, i])
+    return pd.DataFrame(out)
+
+
+def write_csv(path, df: pd.DataFrame) -> Path:
+    return atomic_write(path, lambda p: df.to_csv(p, index=False, float_format="%.6f"))
+
+
+def write_mot(path, df: pd.DataFrame, name: str = "pblfusion") -> Path:
+    """OpenSim motion file (inDegrees=yes) of a coordinates frame."""
+    header = (f"{name}\nversion=1\nnRows={len(df)}\nnColumns={df.shape[1]}\ninDegrees=yes\nendheader\n")
+
+    def w(p: Path) -> None:
+        with open(p, "w") as f:
+            f.write(header)
+            df.to_csv(f, sep="\t", index=False, float_format="%.6f")
+
+    return atomic_write(path, w)
+
+
+def save_figure(fig, path) -> Path:
+    return atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=110, bbox_inches="tight"))
+
+
+def plot_traces(path, t_fit: np.ndarray, fit_deg: pd.DataFrame, ref: pd.DataFrame | None,
+                coords: list[str], occlusion: tuple[float, float] | None = None, title: str = "") -> Path:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10, 2.2 * len(coords)))
+    axes = fig.subplots(len(coords), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, c in zip(axes, coords):
+        if ref is not None and c in ref.columns:
+            ax.plot(ref["time"], ref[c], color="k", lw=1.5, label="reference")
+        ax.plot(t_fit, fit_deg[c], color="tab:blue", lw=1.2, label="fit")
+        if occlusion is not None:
+            ax.axvspan(*occlusion, color="0.85", zorder=0, label="occluded")
+        ax.set_ylabel(f"{c} (deg)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[0].set_title(title)
+    axes[-1].set_xlabel("time (s, phone clock)")
+    return save_figure(fig, path)
+
+
+def plot_losses(path, history: list[dict]) -> Path:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(9, 4))
+    ax = fig.subplots()
+    if history:
+        steps = [h["step"] for h in history]
+        keys = [k for k in history[-1] if k not in ("step",)]
+        for k in keys:
+            v = [h.get(k, np.nan) for h in history]
+            if np.all(~np.isfinite(np.asarray(v, dtype=float))):
+                continue
+            ax.semilogy(steps, np.abs(np.asarray(v, dtype=float)) + 1e-12, label=k, lw=1)
+    ax.set_xlabel("step")
+    ax.set_ylabel("unweighted term (reporting units^2)")
+    ax.legend(fontsize=7, ncol=3)
+    ax.grid(alpha=0.3)
+    return save_figure(fig, path)

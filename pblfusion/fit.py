@@ -1,0 +1,629 @@
+"""``python -m pblfusion.fit``: fit one trial (paper §II.G-J) and write its outputs.
+
+    python -m pblfusion.fit                         # the bundled sample trial, fusion mode
+    python -m pblfusion.fit +trial=NAME             # conf/trial/NAME.yaml
+    python -m pblfusion.fit trial.dir=PATH fit.mode=video fit.steps=3000 seed=1
+    python -m pblfusion.fit -m anneal=linear,cosine,step
+    python -m pblfusion.fit hydra.run.dir=RUN fit.resume=true   # continue an interrupted fit
+
+The loop: every step draws ``fit.samples_per_stream`` random samples from every stream at its own
+timestamps, evaluates the trajectory (forward-mode time derivatives where a gyroscope needs them),
+the body model and the sensor models, and takes one Adam step on three parameter groups (trajectory +
+body; sensor calibration, which starts at ``optim.calib_start``; clock offsets). In fusion mode the
+calibration is initialised in closed form when it starts (DESIGN §6): clock offsets from gyro-norm
+cross-correlation, then R_sb and the home-frame heading by orthogonal Procrustes over a heading grid.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import shutil
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import hydra
+import numpy as np
+import pandas as pd
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from . import export
+from .body import BodyModel
+from .body.names import COORDINATE_NAMES, SCALE_NAMES, SEGMENT_NAMES
+from .config import FitConfig, register
+from .losses import (attitude_residual_deg, huber, keypoint_residual_cm, reprojection_residual_px,
+                     vector_residual_deg_s, weighted_mean)
+from .metrics import HIP_KNEE_COORDINATES, compare_angles
+from .model import FitData, FusionModel, occlusion_window, prepare_data, sensor_side
+from .schedule import Anneal, exponential_lr
+from .sensors import estimate_clock_offset, solve_sensor_rotation
+from .trial import Trial, TrialError, load_trial
+
+log = logging.getLogger("pblfusion.fit")
+SAMPLE_TRIAL = Path(__file__).parent / "data" / "sample_trial"
+CHECKPOINT = "checkpoint.pt"
+TERMS = ("keypoint", "reprojection", "phone_gyro", "phone_attitude", "imu_attitude", "imu_gyro",
+         "marker_offsets", "scale_prior")
+
+
+class FitError(RuntimeError):
+    """A fit that cannot start or cannot go on (message for people)."""
+
+
+@dataclass
+class FitResult:
+    """What one fit produced (the writers turn it into files)."""
+
+    run_dir: Path
+    steps: int
+    wall_s: float
+    residuals: dict
+    metrics: dict | None
+    calibration: dict
+    history: list[dict] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Loss evaluation
+# ---------------------------------------------------------------------------------------------------
+
+class Objective:
+    """Every loss term, per stream, on given sample indices: random ones for training, all of them
+    (in chunks) for the Table I residuals. Residuals come back in reporting units."""
+
+    def __init__(self, model: FusionModel, data: FitData, cfg: FitConfig):
+        self.model, self.data, self.cfg = model, data, cfg
+        self.sensors_on = False
+
+    # -- one function per stream ----------------------------------------------------------------
+    def video(self, i: torch.Tensor):
+        """3D keypoint (eq. 8) and reprojection (eq. 9) terms on frames i."""
+        m, d, L = self.model, self.data, self.cfg.loss
+        kp, R_nc, _ = m.keypoints(d.t_video[i])
+        pm = kp[:, d.kp_index]
+        conf = d.conf[i]
+        valid = conf > 0
+        r3 = keypoint_residual_cm(pm, d.kp3d[i], R_nc, valid)
+        r2 = reprojection_residual_px(pm, R_nc, d.kp2d[i], d.camera)
+        return (weighted_mean(huber(r3, L.keypoint.huber_delta), conf),
+                weighted_mean(huber(r2, L.reprojection.huber_delta), conf), r3[valid], r2[valid])
+
+    def phone_gyro(self, j: torch.Tensor):
+        _, w_c = self.model.camera(self.data.t_pgyro[j], rates=True)
+        r = vector_residual_deg_s(w_c, self.data.w_c[j])
+        return (r * r).mean(), r
+
+    def phone_attitude(self, j: torch.Tensor):
+        R, _ = self.model.camera(self.data.t_patt[j], rates=False)
+        r = attitude_residual_deg(R, self.data.R_nc_meas[j])
+        return (r * r).mean(), r
+
+    def imu_attitude(self, k: int, j: torch.Tensor):
+        m, d = self.model, self.data
+        imu = d.imus[k]
+        tp = m.imu_times(k, imu.t_att[j])
+        inside = (tp >= d.t0) & (tp <= d.t1)
+        R_nb, meas = m.imu_attitude_pair(k, tp.clamp(d.t0, d.t1), imu.R_nps[j])
+        r = attitude_residual_deg(R_nb, meas)
+        return weighted_mean(r * r, inside.float()), r[inside]
+
+    def imu_gyro(self, k: int, j: torch.Tensor):
+        m, d = self.model, self.data
+        imu = d.imus[k]
+        tp = m.imu_times(k, imu.t_gyro[j])
+        inside = (tp >= d.t0) & (tp <= d.t1)
+        r = vector_residual_deg_s(m.imu_gyro(k, tp.clamp(d.t0, d.t1)), imu.w_s[j])
+        return weighted_mean(r * r, inside.float()), r[inside]
+
+    # -- training -----------------------------------------------------------------------------
+    def terms(self, gen: torch.Generator, n: int) -> dict[str, torch.Tensor]:
+        """Unweighted loss terms on ``n`` random samples of every stream."""
+        m, d, L = self.model, self.data, self.cfg.loss
+
+        def pick(total: int) -> torch.Tensor:
+            return torch.randint(0, total, (n,), generator=gen)
+
+        out: dict[str, torch.Tensor] = {}
+        out["keypoint"], out["reprojection"], _, _ = self.video(pick(len(d.t_video)))
+        if d.t_pgyro is not None and L.phone_gyro.weight > 0:
+            out["phone_gyro"], _ = self.phone_gyro(pick(len(d.t_pgyro)))
+        if d.t_patt is not None and L.phone_attitude.weight > 0:
+            out["phone_attitude"], _ = self.phone_attitude(pick(len(d.t_patt)))
+        if self.sensors_on:
+            att = [self.imu_attitude(k, pick(len(x.t_att)))[0] for k, x in enumerate(d.imus)
+                   if x.t_att is not None]
+            gyr = [self.imu_gyro(k, pick(len(x.t_gyro)))[0] for k, x in enumerate(d.imus)
+                   if x.t_gyro is not None]
+            if att:
+                out["imu_attitude"] = torch.stack(att).mean()
+            if gyr:
+                out["imu_gyro"] = torch.stack(gyr).mean()
+        out["marker_offsets"] = m.marker_offsets.square().sum()
+        out["scale_prior"] = m.log_scale.square().sum()
+        return out
+
+    # -- Table I ----------------------------------------------------------------------------
+    @torch.no_grad()
+    def residuals(self) -> dict:
+        """Table I residuals averaged over every sample of every stream (paper §II.K 1-5)."""
+        d, c = self.data, self.cfg.fit.residual_chunk
+
+        def chunks(total: int):
+            return [torch.arange(lo, min(lo + c, total)) for lo in range(0, total, c)]
+
+        def mean(parts) -> float | None:
+            x = torch.cat(parts) if parts else torch.zeros(0)
+            return float(x.mean()) if len(x) else None
+
+        kp, rp = [], []
+        for i in chunks(len(d.t_video)):
+            _, _, r3, r2 = self.video(i)
+            kp.append(r3), rp.append(r2)
+        res = {"keypoint_cm": mean(kp), "reprojection_px": mean(rp), "phone_gyro_deg_s": None,
+               "imu_gyro_deg_s": None, "attitude_deg": None}
+        if d.t_pgyro is not None:
+            res["phone_gyro_deg_s"] = mean([self.phone_gyro(j)[1] for j in chunks(len(d.t_pgyro))])
+        if d.t_patt is not None:
+            res["phone_attitude_deg"] = mean([self.phone_attitude(j)[1] for j in chunks(len(d.t_patt))])
+        if self.sensors_on and d.imus:
+            att = [mean([self.imu_attitude(k, j)[1] for j in chunks(len(x.t_att))])
+                   for k, x in enumerate(d.imus) if x.t_att is not None]
+            gyr = [mean([self.imu_gyro(k, j)[1] for j in chunks(len(x.t_gyro))])
+                   for k, x in enumerate(d.imus) if x.t_gyro is not None]
+            att, gyr = [a for a in att if a is not None], [g for g in gyr if g is not None]
+            res["attitude_deg"] = float(np.mean(att)) if att else None      # averaged across sensors
+            res["imu_gyro_deg_s"] = float(np.mean(gyr)) if gyr else None
+        return res
+
+
+# ---------------------------------------------------------------------------------------------------
+# Closed-form calibration initialisation (DESIGN §6)
+# ---------------------------------------------------------------------------------------------------
+
+@torch.no_grad()
+def initialise_calibration(model: FusionModel, data: FitData, rate_hz: float = 200.0) -> list[str]:
+    """Clock offsets by gyro-norm cross-correlation, then R_sb and heading by Procrustes.
+
+    Uses the current (video-driven) fit as the model side. Returns human-readable notes.
+    """
+    cal = model.calib
+    notes = []
+    t_grid = torch.linspace(data.t0, data.t1, max(int((data.t1 - data.t0) * rate_hz), 10))
+    segs = tuple(dict.fromkeys(model.imu_segments))
+    q, qd, _, _ = model.trajectory.with_rates(t_grid)
+    _, w = model.body.segment_kinematics(q, segs, qd, model.scale())
+    wnorm = {s: w[:, i].norm(dim=-1).numpy() for i, s in enumerate(segs)}
+    deltas = cal.delta().clone()
+    for c, clock in enumerate(cal.clock_names):
+        curves = []
+        for k, imu in enumerate(data.imus):
+            if imu.clock == clock and imu.t_gyro is not None:
+                curves.append((imu.t_gyro.numpy().astype(np.float64), imu.w_s.norm(dim=-1).numpy(),
+                               t_grid.numpy().astype(np.float64), wnorm[imu.segment]))
+        if not curves:
+            notes.append(f"clock {clock!r}: no gyroscope, offset stays at its initial value")
+            continue
+        est = estimate_clock_offset(curves, float(cal.offset_initial[c]), float(cal.offset_bound[c]))
+        deltas[c] = est.delta_s
+        flag = "" if est.trustworthy else "  (WARNING: weak or bounded correlation peak; check the offset)"
+        notes.append(f"clock {clock!r}: offset {est.delta_s * 1e3:+.1f} ms from gyro-norm cross-correlation "
+                     f"(peak r = {est.peak_correlation:.2f}){flag}")
+    cal.set_initial(delta=deltas)
+    R_sb = cal.R_sb().clone()
+    heading = cal.heading.detach().clone()
+    for k, imu in enumerate(data.imus):
+        if imu.t_att is None:
+            continue
+        tp = model.imu_times(k, imu.t_att)
+        inside = (tp >= data.t0) & (tp <= data.t1)
+        if int(inside.sum()) < 10:
+            notes.append(f"IMU {imu.name}: too few orientation samples inside the video to initialise R_sb")
+            continue
+        sel = torch.nonzero(inside).flatten()
+        sel = sel[torch.linspace(0, len(sel) - 1, min(len(sel), 400)).long()]
+        R_nb = model.segment_orientation(k, tp[sel]).double().numpy()
+        Rs, psi, rms = solve_sensor_rotation(R_nb, imu.R_nps[sel].double().numpy())
+        R_sb[k] = torch.tensor(Rs, dtype=R_sb.dtype)
+        heading[k] = psi
+        notes.append(f"IMU {imu.name}: R_sb and heading {math.degrees(psi):+.1f} deg by Procrustes "
+                     f"(RMS {rms:.1f} deg against the video fit)")
+    cal.set_initial(R_sb=R_sb, heading=heading)
+    return notes
+
+
+# ---------------------------------------------------------------------------------------------------
+# The optimisation loop
+# ---------------------------------------------------------------------------------------------------
+
+def _weights(cfg: FitConfig, step: int, total: int, sensors_on: bool) -> dict[str, float]:
+    anneal = Anneal(cfg.anneal.kind, cfg.anneal.start, cfg.anneal.end)
+    w = {}
+    for t in TERMS:
+        w[t] = getattr(cfg.loss, t).weight
+        if t in cfg.anneal.terms:
+            w[t] *= anneal(step, total) if sensors_on else 0.0
+    return w
+
+
+def _param_groups(model: FusionModel, cfg: FitConfig):
+    o = cfg.optim
+    traj = list(model.trajectory.parameters()) + [model.log_scale, model.marker_offsets]
+    groups = [{"params": traj, "lr": o.lr0, "betas": (o.beta1, o.beta2), "weight_decay": o.weight_decay,
+               "name": "trajectory"}]
+    if model.calib is not None:
+        groups.append({"params": [model.calib.rsb, model.calib.heading], "lr": 0.0, "betas": (0.9, 0.999),
+                       "weight_decay": 0.0, "name": "calibration"})
+        groups.append({"params": [model.calib.offset_z], "lr": 0.0, "betas": (o.offset_beta1, 0.999),
+                       "weight_decay": 0.0, "name": "time_offsets"})
+    return groups
+
+
+def _check_finite(terms: dict, step: int) -> None:
+    for k, v in terms.items():
+        if not torch.isfinite(v):
+            raise FitError(f"non-finite loss term {k!r} = {float(v)} at step {step}; stopped, the last good "
+                           f"checkpoint is kept")
+
+
+def _check_grads(model: FusionModel, step: int) -> None:
+    for name, p in model.named_parameters():
+        if p.grad is not None and not bool(torch.isfinite(p.grad).all()):
+            raise FitError(f"non-finite gradient of {name!r} at step {step}; stopped, the last good "
+                           f"checkpoint is kept")
+
+
+class Fitter:
+    """Owns the model, optimiser, RNG and history of one fit; checkpoints all of it."""
+
+    def __init__(self, trial: Trial, cfg: FitConfig, run_dir: Path, body: BodyModel | None = None):
+        self.trial, self.cfg, self.run_dir = trial, cfg, Path(run_dir)
+        fusion = cfg.fit.mode == "fusion"
+        self.occlusion = None
+        side = sensor_side(trial) or "r"
+        if cfg.experiment.name == "occlusion":
+            self.occlusion = occlusion_window(trial, cfg.experiment.occlusion_fraction)
+        elif cfg.experiment.name != "none":
+            raise FitError(f"experiment.name must be 'none' or 'occlusion', got {cfg.experiment.name!r}")
+        self.data = prepare_data(trial, use_imus=fusion, occlusion=self.occlusion, occlusion_side=side)
+        torch.manual_seed(cfg.seed)
+        self.body = body or BodyModel.load()
+        self.model = FusionModel(self.body, self.data, OmegaConf.to_container(cfg.trajectory)
+                                 if isinstance(cfg.trajectory, DictConfig) else dict(vars(cfg.trajectory)))
+        if self.model.calib is not None:
+            for c, clock in enumerate(self.model.calib.clock_names):
+                off = trial.offset(clock)
+                self.model.calib.offset_initial[c] = off.initial_s
+                self.model.calib.offset_bound[c] = max(off.bound_s, 1e-3)
+        self.objective = Objective(self.model, self.data, cfg)
+        self.optim = torch.optim.Adam(_param_groups(self.model, cfg))
+        self.gen = torch.Generator().manual_seed(cfg.seed)
+        self.step = 0
+        self.calib_initialised = False
+        self.history: list[dict] = []
+        self.notes: list[str] = [f"camera initialised from {self.model.camera_init}",
+                                 f"pelvis initialised at the {self.model.pose_init}"]
+        if self.occlusion is not None:
+            self.notes.append(f"occlusion: {side} leg keypoints hidden in "
+                              f"[{self.occlusion[0]:.2f}, {self.occlusion[1]:.2f}] s")
+
+    @property
+    def calib_start_step(self) -> int:
+        return int(round(self.cfg.optim.calib_start * self.cfg.fit.steps))
+
+    # -- checkpoints ------------------------------------------------------------------------------
+    def state(self) -> dict:
+        return {"step": self.step, "model": self.model.state_dict(), "optim": self.optim.state_dict(),
+                "gen": self.gen.get_state(), "history": self.history, "notes": self.notes,
+                "calib_initialised": self.calib_initialised, "trial_id": self.trial.id,
+                "config": OmegaConf.to_container(OmegaConf.structured(self.cfg))
+                if not isinstance(self.cfg, DictConfig) else OmegaConf.to_container(self.cfg)}
+
+    def save(self, path: Path | None = None) -> Path:
+        path = path or self.run_dir / CHECKPOINT
+        st = self.state()
+        return export.atomic_write(path, lambda p: torch.save(st, p))
+
+    def load(self, path: Path) -> None:
+        st = torch.load(path, map_location="cpu", weights_only=False)
+        if st.get("trial_id") != self.trial.id:
+            raise FitError(f"{path}: checkpoint is of trial {st.get('trial_id')!r}, not {self.trial.id!r}")
+        self.model.load_state_dict(st["model"])
+        self.optim.load_state_dict(st["optim"])
+        self.gen.set_state(st["gen"])
+        self.step, self.history, self.notes = st["step"], st["history"], st["notes"]
+        self.calib_initialised = st["calib_initialised"]
+        self.objective.sensors_on = self.calib_initialised
+
+    # -- steps -------------------------------------------------------------------------------------
+    def _maybe_start_calibration(self) -> None:
+        if self.model.calib is None or self.calib_initialised or self.step < self.calib_start_step:
+            return
+        if self.cfg.optim.calib_init == "closed_form":
+            self.notes += initialise_calibration(self.model, self.data)
+        elif self.cfg.optim.calib_init != "none":
+            raise FitError(f"optim.calib_init must be closed_form or none, got {self.cfg.optim.calib_init!r}")
+        # Adam moments of the re-centred parameters are stale: reset them
+        for g in self.optim.param_groups:
+            if g["name"] in ("calibration", "time_offsets"):
+                for p in g["params"]:
+                    self.optim.state.pop(p, None)
+        self.calib_initialised = True
+        self.objective.sensors_on = True
+
+    def one_step(self) -> dict[str, float]:
+        cfg, total = self.cfg, self.cfg.fit.steps
+        self._maybe_start_calibration()
+        for g in self.optim.param_groups:
+            if g["name"] == "trajectory":
+                g["lr"] = exponential_lr(self.step, total, cfg.optim.lr0, cfg.optim.lr1)
+            elif self.calib_initialised:
+                base = cfg.optim.calib_lr if g["name"] == "calibration" else cfg.optim.offset_lr
+                g["lr"] = exponential_lr(self.step - self.calib_start_step, total - self.calib_start_step,
+                                         base, base * 0.1)
+        terms = self.objective.terms(self.gen, cfg.fit.samples_per_stream)
+        _check_finite(terms, self.step)
+        w = _weights(cfg, self.step, total, self.objective.sensors_on)
+        loss = sum(w[k] * v for k, v in terms.items())
+        self.optim.zero_grad(set_to_none=True)
+        loss.backward()
+        _check_grads(self.model, self.step)
+        self.optim.step()
+        rec = {"step": self.step, "loss": float(loss)} | {k: float(v) for k, v in terms.items()}
+        self.step += 1
+        return rec
+
+    def run(self, progress: bool = True) -> None:
+        total = self.cfg.fit.steps
+        every = max(self.cfg.fit.checkpoint_every, 1)
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=total, initial=self.step, desc=f"fit {self.trial.id}", unit="step",
+                       dynamic_ncols=True, mininterval=0.5)
+        # Ctrl-C sets a flag that is honoured between steps, so the checkpoint is never of a half step
+        stop = {"flag": False}
+
+        def on_sigint(signum, frame):
+            stop["flag"] = True
+
+        main_thread = __import__("threading").current_thread() is __import__("threading").main_thread()
+        old = signal.signal(signal.SIGINT, on_sigint) if main_thread else None
+        try:
+            while self.step < total:
+                if stop["flag"]:
+                    raise KeyboardInterrupt
+                rec = self.one_step()
+                if rec["step"] % 10 == 0 or self.step == total:
+                    self.history.append(rec)
+                    if bar is not None:
+                        bar.set_postfix({k[:8]: f"{v:.3g}" for k, v in rec.items()
+                                         if k not in ("step", "marker_offsets", "scale_prior")}, refresh=False)
+                if bar is not None:
+                    bar.update(1)
+                if self.step % every == 0 and self.step < total:
+                    self.save()
+        except KeyboardInterrupt:
+            if bar is not None:
+                bar.close()
+            self.save()
+            raise
+        finally:
+            if old is not None:
+                signal.signal(signal.SIGINT, old)
+        if bar is not None:
+            bar.close()
+        self.save()
+
+
+# ---------------------------------------------------------------------------------------------------
+# Outputs
+# ---------------------------------------------------------------------------------------------------
+
+def write_outputs(fitter: Fitter, wall_s: float) -> FitResult:
+    """Every output file of a finished fit (each written atomically)."""
+    m, trial, d, rd = fitter.model, fitter.trial, fitter.data, fitter.run_dir
+    t_video = torch.tensor(trial.video.time, dtype=torch.float32)
+    q = m.coordinates(t_video).double().numpy()
+    kin = export.coordinates_frame(trial.video.time, q)
+    export.write_csv(rd / "kinematics.csv", kin)
+    export.write_mot(rd / "kinematics.mot", kin, name=f"pblfusion_{trial.id}")
+    residuals = fitter.objective.residuals()
+    export.write_json(rd / "residuals.json", residuals)
+
+    side = sensor_side(trial)
+    metrics = None
+    ref = None
+    if trial.reference is not None:
+        ref = pd.DataFrame(trial.reference.values, columns=list(trial.reference.columns))
+        ref.insert(0, "time", trial.reference.time)
+        ref = ref[(ref["time"] >= trial.t0) & (ref["time"] <= trial.t1)].reset_index(drop=True)
+        q_ref = m.coordinates(torch.tensor(ref["time"].to_numpy(), dtype=torch.float32)).double().numpy()
+        at_ref = export.coordinates_frame(ref["time"].to_numpy(), q_ref)
+        export.write_csv(rd / "angles_at_reference.csv", at_ref)
+        windows = {"whole": None}
+        if fitter.occlusion is not None:
+            windows["occluded"] = fitter.occlusion
+        coords = [c for c in HIP_KNEE_COORDINATES]
+        metrics = compare_angles(at_ref, ref, coords, windows, sensor_side=side)
+        export.write_json(rd / "metrics.json", metrics)
+
+    cal = {"imus": [], "clocks": {}}
+    if m.calib is not None and fitter.calib_initialised:
+        cal = m.calib.to_yaml_dict(d.knot_times)
+    scale = m.scale().detach().double().tolist()
+    cal["body"] = {"scale": scale, "scale_names": list(SCALE_NAMES),
+                   "marker_offsets_rms_m": float(m.marker_offsets.detach().square().sum(-1).mean().sqrt())}
+    cal["camera_initialisation"] = m.camera_init
+    export.write_yaml(rd / "calibration.yaml", cal)
+
+    coords = [c for c in ("hip_flexion_r", "knee_angle_r", "hip_flexion_l", "knee_angle_l")]
+    export.plot_traces(rd / "traces.png", trial.video.time, kin, ref, coords, fitter.occlusion,
+                       title=f"{trial.id}: {fitter.cfg.fit.mode} fit")
+    export.plot_losses(rd / "losses.png", fitter.history)
+    return FitResult(rd, fitter.step, wall_s, residuals, metrics, cal, fitter.history, fitter.notes)
+
+
+def summary_dict(trial: Trial | None, cfg: FitConfig, status: str, error: str | None, steps: int,
+                 wall_s: float, occlusion=None, trial_dir: str | None = None) -> dict:
+    return {"trial_id": trial.id if trial else None,
+            "trial_dir": str(Path(trial.dir).resolve()) if trial else trial_dir,
+            "population": trial.population if trial else None, "subject": trial.subject if trial else None,
+            "mode": cfg.fit.mode, "experiment": cfg.experiment.name,
+            "occlusion_window_s": list(occlusion) if occlusion else None,
+            "status": status, "error": error, "steps": steps, "wall_s": wall_s}
+
+
+def ground_truth_report(trial: Trial, result: FitResult) -> list[str]:
+    """Evaluation only (never used by the fit): calibration errors against ground_truth/."""
+    from .evaluate_calibration import calibration_errors
+
+    if trial.ground_truth_dir is None:
+        return []
+    errs = calibration_errors(trial, result.calibration)
+    export.write_json(result.run_dir / "calibration_errors.json", errs)
+    lines = []
+    for name, e in errs.get("imus", {}).items():
+        lines.append(f"  {name}: R_sb error {e['R_sb_deg']:.2f} deg, heading error {e['heading_deg']:.2f} deg")
+    for clock, e in errs.get("clocks", {}).items():
+        lines.append(f"  clock {clock}: offset error {e['offset_error_ms']:+.1f} ms")
+    if "scale_error" in errs:
+        lines.append(f"  body scale (overall) error {errs['scale_error'][0]:+.3f}")
+    return lines
+
+
+def format_summary(trial: Trial, cfg: FitConfig, result: FitResult) -> str:
+    r = result.residuals
+    L = [f"pblfusion fit of {trial.id} ({cfg.fit.mode}, {cfg.trajectory.kind} trajectory): "
+         f"{result.steps} steps in {result.wall_s:.1f} s -> {result.run_dir}"]
+    L += [f"  {n}" for n in result.notes]
+    fmt = lambda v, u: "-" if v is None else f"{v:.2f} {u}"  # noqa: E731
+    L.append("residuals (Table I): keypoint " + fmt(r["keypoint_cm"], "cm") + ", reprojection "
+             + fmt(r["reprojection_px"], "px") + ", phone gyro " + fmt(r["phone_gyro_deg_s"], "deg/s")
+             + ", IMU gyro " + fmt(r["imu_gyro_deg_s"], "deg/s") + ", attitude " + fmt(r["attitude_deg"], "deg"))
+    if result.metrics:
+        for win, per in result.metrics.items():
+            if win == "sensor_side":
+                continue
+            L.append(f"agreement with the reference ({win}):   MAE    MAE-MA   Pearson r")
+            for c, v in per.items():
+                f = lambda x, p=2: "   -" if x is None else f"{x:6.{p}f}"  # noqa: E731
+                L.append(f"  {c:<16s} {f(v['mae_deg'])} {f(v['mae_ma_deg'])}   {f(v['pearson_r'], 3)}")
+    return "\n".join(L)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Entry point
+# ---------------------------------------------------------------------------------------------------
+
+def _resolve_trial_dir(cfg: FitConfig) -> Path:
+    return Path(cfg.trial.dir).expanduser() if cfg.trial.dir else SAMPLE_TRIAL
+
+
+def _is_multirun() -> bool:
+    try:
+        from hydra.core.hydra_config import HydraConfig
+        from hydra.types import RunMode
+
+        return HydraConfig.get().mode == RunMode.MULTIRUN
+    except Exception:
+        return False
+
+
+def _discard_run_dir(run_dir: Path) -> None:
+    """Remove a run dir that holds nothing but Hydra's own files (a fit that never started)."""
+    if not run_dir.exists():
+        return
+    own = {".hydra", "fit.log", "main.log"}
+    if all(p.name in own for p in run_dir.iterdir()):
+        shutil.rmtree(run_dir, ignore_errors=True)
+
+
+def run(cfg: FitConfig, run_dir: str | os.PathLike, body: BodyModel | None = None,
+        progress: bool | None = None) -> FitResult | None:
+    """Fit one trial into ``run_dir``. Returns None when the run was already complete (skipped)."""
+    run_dir = Path(run_dir)
+    t_start = time.perf_counter()
+    torch.set_num_threads(max(cfg.fit.threads, 1))
+    summ = run_dir / "summary.json"
+    if cfg.fit.skip_if_done and not cfg.fit.resume and summ.exists():
+        try:
+            if json.loads(summ.read_text()).get("status") == "ok":
+                log.info("%s: already done (summary.json status ok); skipped", run_dir)
+                return None
+        except json.JSONDecodeError:
+            pass
+    trial_dir = _resolve_trial_dir(cfg)
+    trial = load_trial(trial_dir)  # TrialError: refused before anything is fitted
+    if cfg.fit.mode not in ("video", "fusion"):
+        raise FitError(f"fit.mode must be 'video' or 'fusion', got {cfg.fit.mode!r}")
+    if cfg.fit.mode == "fusion" and not trial.imus:
+        raise FitError(f"trial {trial.id!r} ({trial_dir}) has no IMUs, so a fusion fit is impossible; "
+                       f"run a video fit instead: fit.mode=video")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    fitter = Fitter(trial, cfg, run_dir, body)
+    ck = run_dir / CHECKPOINT
+    if ck.exists() and (cfg.fit.resume or cfg.fit.skip_if_done):
+        fitter.load(ck)
+        log.info("resumed %s at step %d", ck, fitter.step)
+    try:
+        fitter.run(progress=cfg.fit.progress if progress is None else progress)
+    except FitError as e:
+        export.write_json(summ, summary_dict(trial, cfg, "failed", str(e), fitter.step,
+                                             time.perf_counter() - t_start, fitter.occlusion))
+        raise
+    wall = time.perf_counter() - t_start
+    result = write_outputs(fitter, wall)
+    export.write_json(summ, summary_dict(trial, cfg, "ok", None, fitter.step, wall, fitter.occlusion))
+    print(format_summary(trial, cfg, result))
+    gt = ground_truth_report(trial, result)
+    if gt:
+        print("against ground_truth/ (evaluation only; the fit never reads it):\n" + "\n".join(gt))
+    return result
+
+
+register()
+
+
+@hydra.main(config_path="../conf", config_name="fit", version_base="1.3")
+def main(dcfg: DictConfig) -> None:
+    from hydra.core.hydra_config import HydraConfig
+
+    cfg: FitConfig = OmegaConf.to_object(dcfg)  # typed; typos already failed against the schema
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    export.write_yaml(run_dir / "config_resolved.yaml", OmegaConf.to_container(dcfg, resolve=True))
+    try:
+        run(cfg, run_dir)
+    except TrialError as e:
+        print(str(e), file=sys.stderr)
+        if _is_multirun():
+            export.write_json(run_dir / "summary.json", summary_dict(None, cfg, "failed", str(e), 0, 0.0,
+                                                                     trial_dir=str(_resolve_trial_dir(cfg))))
+            return
+        _discard_run_dir(run_dir)
+        sys.exit(2)
+    except FitError as e:
+        print(f"pblfusion.fit: {e}", file=sys.stderr)
+        if _is_multirun():
+            if not (run_dir / "summary.json").exists():
+                export.write_json(run_dir / "summary.json", summary_dict(None, cfg, "failed", str(e), 0, 0.0,
+                                                                         trial_dir=str(_resolve_trial_dir(cfg))))
+            return
+        if not (run_dir / CHECKPOINT).exists():
+            _discard_run_dir(run_dir)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; checkpoint written. Resume with: python -m pblfusion.fit "
+              f"hydra.run.dir={run_dir} fit.resume=true  (plus the same overrides)", file=sys.stderr)
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

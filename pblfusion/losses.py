@@ -1,0 +1,82 @@
+"""The loss terms of paper §II.I, each split into residual -> robust loss -> weighting.
+
+Every ``*_residual`` function returns the raw residual in reporting units (cm, px, deg, deg/s) so the
+same numbers feed the loss and Table I; :func:`huber` and :func:`squared` are the robust losses;
+:func:`weighted_mean` applies confidence weights. The schedule weight is applied by the fit.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from .rotations import geodesic_angle, safe_norm
+
+RAD2DEG = 180.0 / math.pi
+
+
+# ---- robust losses ----------------------------------------------------------------------------------
+
+def huber(r: Tensor, delta: float) -> Tensor:
+    """Huber of a non-negative residual r: r^2/2 inside delta, delta (r - delta/2) outside."""
+    return torch.where(r <= delta, 0.5 * r * r, delta * (r - 0.5 * delta))
+
+
+def squared(r: Tensor) -> Tensor:
+    return r * r
+
+
+def weighted_mean(x: Tensor, w: Tensor) -> Tensor:
+    """sum(w x) / sum(w), 0 where all weights are 0. x, w: same shape."""
+    return (w * x).sum() / w.sum().clamp_min(1e-12)
+
+
+# ---- residuals --------------------------------------------------------------------------------------
+
+def centre(p: Tensor, w: Tensor) -> Tensor:
+    """Subtract the per-frame weighted mean over keypoints. p: (N, K, 3), w: (N, K) 0/1 validity."""
+    m = (w[..., None] * p).sum(-2, keepdim=True) / w.sum(-1, keepdim=True).clamp_min(1)[..., None]
+    return p - m
+
+
+def keypoint_residual_cm(p_model_n: Tensor, p_det_c: Tensor, R_nc: Tensor, valid: Tensor) -> Tensor:
+    """||(p_model - mean) - R_nc (p_det - mean)|| in cm, both sets mean-centred per frame over the
+    detected keypoints (paper eq. 8). p_model_n, p_det_c: (N, K, 3) m; R_nc: (N, 3, 3); valid: (N, K)
+    bool (NaN detections must already be replaced by finite values). Returns (N, K)."""
+    w = valid.to(p_model_n.dtype)
+    det_n = (R_nc[:, None] @ p_det_c[..., None])[..., 0]
+    d = centre(p_model_n, w) - centre(det_n, w)
+    return 100.0 * safe_norm(d)
+
+
+def project(p_c: Tensor, fx: float, fy: float, cx: float, cy: float,
+            distortion: Tensor | None = None, min_depth: float = 0.05) -> Tensor:
+    """Pinhole projection with OpenCV distortion k1 k2 p1 p2 k3: (..., 3) camera frame -> (..., 2) px.
+    Depth is clamped at ``min_depth`` so points behind the camera give large, finite residuals."""
+    z = p_c[..., 2].clamp_min(min_depth)
+    x, y = p_c[..., 0] / z, p_c[..., 1] / z
+    if distortion is not None and bool((distortion != 0).any()):
+        k1, k2, p1, p2, k3 = distortion.unbind(-1)
+        r2 = x * x + y * y
+        rad = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        x, y = (x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+                y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)
+    return torch.stack([fx * x + cx, fy * y + cy], dim=-1)
+
+
+def reprojection_residual_px(p_model_n: Tensor, R_nc: Tensor, x_det: Tensor, camera: dict) -> Tensor:
+    """||Pi(R_nc^T p_model) - x|| in pixels (paper eq. 9). Returns (N, K)."""
+    p_c = (R_nc.transpose(-1, -2)[:, None] @ p_model_n[..., None])[..., 0]
+    return safe_norm(project(p_c, **camera) - x_det)
+
+
+def attitude_residual_deg(R_nb_model: Tensor, R_nb_meas: Tensor) -> Tensor:
+    """Geodesic angle between model and sensor-derived segment orientation, degrees (paper eq. 10)."""
+    return RAD2DEG * geodesic_angle(R_nb_model, R_nb_meas)
+
+
+def vector_residual_deg_s(w_model: Tensor, w_meas: Tensor) -> Tensor:
+    """||w_model - w_meas|| in deg/s (paper eq. 11-12)."""
+    return RAD2DEG * safe_norm(w_model - w_meas)

@@ -1,0 +1,243 @@
+"""The forward model: trajectory + body + sensors -> predictions of every stream at any times.
+
+Used by the fit (random samples every step), by the exporters (whole recording) and by evaluation.
+:func:`prepare_data` turns a validated :class:`~pblfusion.trial.Trial` into tensors once; the
+:class:`FusionModel` holds every learnable parameter (trajectory, body scale, marker offsets, IMU
+calibration).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from .body import BodyModel
+from .body.names import COORDINATE_NAMES, KEYPOINT_NAMES, KEYPOINT_SEGMENT
+from .rotations import matrix_to_quat, quat_to_matrix
+from .sensors import ImuCalibration, predict_imu_gyro, predict_phone_gyro
+from .trajectory import PoseHead, Trajectory, build_trajectory
+from .trial import Trial
+
+LEG_SEGMENTS = ("femur", "tibia", "talus", "calcn", "toes")
+
+
+@dataclass
+class ImuData:
+    name: str
+    segment: str
+    clock: str
+    t_att: Tensor | None = None     # (N,) imu clock
+    R_nps: Tensor | None = None     # (N, 3, 3) measured R_n's
+    t_gyro: Tensor | None = None    # (N,) imu clock
+    w_s: Tensor | None = None       # (N, 3) rad/s
+
+
+@dataclass
+class FitData:
+    """A trial as tensors (float32), NaN rows removed, occlusion applied."""
+
+    t0: float
+    t1: float
+    t_video: Tensor                 # (F,) phone clock
+    kp_index: Tensor                # (K,) long: model keypoint index of each detected keypoint column
+    kp3d: Tensor                    # (F, K, 3) camera frame, metres, NaN -> 0
+    kp2d: Tensor                    # (F, K, 2) px, NaN -> 0
+    conf: Tensor                    # (F, K) confidence, 0 where missing or occluded
+    camera: dict                    # fx, fy, cx, cy, distortion (tensor)
+    t_pgyro: Tensor | None = None   # (N,) phone clock
+    w_c: Tensor | None = None       # (N, 3) phone gyro in camera axes
+    t_patt: Tensor | None = None
+    R_nc_meas: Tensor | None = None  # (N, 3, 3) phone attitude as camera orientation R_nd R_dc
+    imus: list[ImuData] = field(default_factory=list)
+    occlusion_window: tuple[float, float] | None = None
+
+    @property
+    def knot_times(self) -> tuple[float, float, float]:
+        return (self.t0, 0.5 * (self.t0 + self.t1), self.t1)
+
+
+def occlusion_window(trial: Trial, fraction: float = 0.5) -> tuple[float, float]:
+    """The middle ``fraction`` of the recording (paper §II.K: "the middle half")."""
+    T = trial.t1 - trial.t0
+    a = trial.t0 + 0.5 * (1 - fraction) * T
+    return (a, a + fraction * T)
+
+
+def sensor_side(trial: Trial) -> str | None:
+    sides = {imu.segment.rsplit("_", 1)[1] for imu in trial.imus
+             if imu.segment.rsplit("_", 1)[0] in LEG_SEGMENTS}
+    return sides.pop() if len(sides) == 1 else None
+
+
+def prepare_data(trial: Trial, use_imus: bool, occlusion: tuple[float, float] | None = None,
+                 occlusion_side: str | None = None) -> FitData:
+    v = trial.video
+    f32 = torch.float32
+    kp3d = torch.tensor(np.nan_to_num(v.keypoints_3d, nan=0.0), dtype=f32)
+    kp2d = torch.tensor(np.nan_to_num(v.keypoints_2d, nan=0.0), dtype=f32)
+    conf = torch.tensor(np.where(v.detected, v.confidence, 0.0), dtype=f32)
+    if occlusion is not None:
+        side = occlusion_side or "r"
+        hide = [i for i, n in enumerate(v.names)
+                if KEYPOINT_SEGMENT[n] in {f"{b}_{side}" for b in LEG_SEGMENTS}]
+        frames = (v.time >= occlusion[0]) & (v.time <= occlusion[1])
+        conf[np.ix_(frames, hide)] = 0.0
+    cam = trial.camera
+    data = FitData(
+        t0=trial.t0, t1=trial.t1, t_video=torch.tensor(v.time, dtype=torch.float64).to(f32),
+        kp_index=torch.tensor(v.keypoint_indices), kp3d=kp3d, kp2d=kp2d, conf=conf,
+        camera={"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy,
+                "distortion": torch.tensor(cam.distortion, dtype=f32)},
+        occlusion_window=occlusion)
+    R_dc = torch.tensor(trial.phone.R_dc, dtype=f32)
+    if trial.phone.gyro is not None:
+        g = trial.phone.gyro
+        ok = g.complete
+        data.t_pgyro = torch.tensor(g.time[ok], dtype=f32)
+        data.w_c = torch.tensor(g.values[ok], dtype=f32) @ R_dc   # w_c = R_dc^T w_d (row vectors)
+    if trial.phone.attitude is not None:
+        a = trial.phone.attitude
+        ok = a.complete
+        data.t_patt = torch.tensor(a.time[ok], dtype=f32)
+        data.R_nc_meas = quat_to_matrix(torch.tensor(a.values[ok], dtype=torch.float64)).to(f32) @ R_dc
+    if use_imus:
+        for imu in trial.imus:
+            d = ImuData(imu.name, imu.segment, imu.clock)
+            if imu.orientation is not None:
+                ok = imu.orientation.complete
+                d.t_att = torch.tensor(imu.orientation.time[ok], dtype=f32)
+                d.R_nps = quat_to_matrix(torch.tensor(imu.orientation.values[ok])).to(f32)
+            if imu.gyro is not None:
+                ok = imu.gyro.complete
+                d.t_gyro = torch.tensor(imu.gyro.time[ok], dtype=f32)
+                d.w_s = torch.tensor(imu.gyro.values[ok], dtype=f32)
+            if d.t_att is not None or d.t_gyro is not None:
+                data.imus.append(d)
+    return data
+
+
+def _mean_rotation(R: Tensor) -> Tensor:
+    """Chordal L2 mean of rotations (N, 3, 3): projection of the arithmetic mean onto SO(3)."""
+    U, _, Vt = torch.linalg.svd(R.double().mean(0))
+    D = torch.eye(3, dtype=torch.float64)
+    D[2, 2] = torch.sign(torch.det(U @ Vt))
+    return (U @ D @ Vt).float()
+
+
+def initial_camera_rotation(data: FitData) -> tuple[Tensor, str]:
+    """R_nc0: the median-like (chordal mean) phone attitude, else a level camera looking along +x.
+
+    Without attitude the camera's absolute orientation is unobservable (DESIGN §5, gauge): the fit then
+    starts from an upright, level camera; joint angles do not depend on this choice.
+    """
+    if data.R_nc_meas is not None and len(data.R_nc_meas):
+        return _mean_rotation(data.R_nc_meas), "phone attitude (chordal mean)"
+    # camera z (optical axis) = world +x, camera x (right) = world -y, camera y (down) = world -z
+    R = torch.tensor([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    return R, "level camera (no phone attitude: gauge pinned upright)"
+
+
+def initial_pose(body: BodyModel, data: FitData, R_nc0: Tensor, default_depth_m: float = 1.5) -> tuple[Tensor, str]:
+    """Standing zero pose with the pelvis where the detector puts it.
+
+    The pelvis origin is placed at the median detected pelvis keypoint ('pelv', else the mean of the
+    detected keypoints), rotated into {n} by R_nc0; without any detection, ``default_depth_m`` in
+    front of the camera (the lab's initialisation: 1.5 m). The body faces the camera.
+    """
+    q = body.neutral_pose(torch.float32).clone()
+    names = [KEYPOINT_NAMES[i] for i in data.kp_index.tolist()]
+    valid = data.conf > 0
+    src = "default depth"
+    if "pelv" in names and bool(valid[:, names.index("pelv")].any()):
+        j = names.index("pelv")
+        p_c = data.kp3d[valid[:, j], j].median(0).values
+        src = "median detected pelvis"
+    elif bool(valid.any()):
+        p_c = (data.kp3d * valid[..., None]).sum((0, 1)) / valid.sum()
+        src = "mean of detected keypoints"
+    else:
+        p_c = torch.tensor([0.0, 0.0, default_depth_m])
+    p_n = R_nc0 @ p_c
+    C = {n: i for i, n in enumerate(COORDINATE_NAMES)}
+    # OpenSim ground axes in {n}: x -> x, y (up) -> z, z -> -y
+    q[C["pelvis_tx"]], q[C["pelvis_ty"]], q[C["pelvis_tz"]] = p_n[0], p_n[2], -p_n[1]
+    # face the camera: the pelvis' forward (+x) points back at the camera, horizontally
+    fwd = -p_n[:2] / p_n[:2].norm().clamp_min(1e-6)
+    q[C["pelvis_rotation"]] = torch.atan2(-fwd[1], fwd[0])  # rotation about OpenSim y (= world z) ...
+    return q, src
+
+
+class FusionModel(nn.Module):
+    """Every learnable quantity of one fit, and predictions of every stream."""
+
+    def __init__(self, body: BodyModel, data: FitData, trajectory_cfg: dict):
+        super().__init__()
+        self.body = body
+        R_nc0, self.camera_init = initial_camera_rotation(data)
+        q0, self.pose_init = initial_pose(body, data, R_nc0)
+        head = PoseHead(body.coordinate_ranges, q0, R_nc0)
+        cfg = dict(trajectory_cfg)
+        kind = cfg.pop("kind")
+        self.trajectory: Trajectory = build_trajectory(kind, data.t0, data.t1, head, **cfg)
+        self.log_scale = nn.Parameter(torch.zeros(8))
+        self.marker_offsets = nn.Parameter(torch.zeros(87, 3))
+        self.imu_segments = tuple(d.segment for d in data.imus)
+        clocks = list(dict.fromkeys(d.clock for d in data.imus))
+        self.calib = ImuCalibration([d.name for d in data.imus], list(self.imu_segments),
+                                    [d.clock for d in data.imus], clocks,
+                                    [0.0] * len(clocks), [0.5] * len(clocks), data.knot_times) \
+            if data.imus else None
+
+    def scale(self) -> Tensor:
+        return torch.exp(self.log_scale)
+
+    # ---- predictions ----------------------------------------------------------------------------
+    def keypoints(self, t: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Model keypoints p_n (N, 87, 3), R_nc (N, 3, 3) and q (N, 40) at phone times t."""
+        q, R_nc = self.trajectory(t)
+        kin = self.body(q, None, self.scale(), self.marker_offsets)
+        return kin.keypoints, R_nc, q
+
+    def camera(self, t: Tensor, rates: bool) -> tuple[Tensor, Tensor | None]:
+        """R_nc (N, 3, 3) and, with ``rates``, the phone gyro prediction w_c (N, 3)."""
+        if not rates:
+            return self.trajectory(t)[1], None
+        _, _, R, Rd = self.trajectory.with_rates(t)
+        return R, predict_phone_gyro(R, Rd)
+
+    def imu_times(self, m: int, t_imu: Tensor) -> Tensor:
+        """IMU clock -> phone clock: t_phone = t_imu + delta."""
+        return t_imu + self.calib.delta()[self.calib.clock_of[m]]
+
+    def segment_orientation(self, m: int, t_phone: Tensor) -> Tensor:
+        q, _ = self.trajectory(t_phone)
+        R, _ = self.body.segment_kinematics(q, (self.imu_segments[m],), None, self.scale())
+        return R[:, 0]
+
+    def segment_rates(self, m: int, t_phone: Tensor) -> tuple[Tensor, Tensor]:
+        q, qd, _, _ = self.trajectory.with_rates(t_phone)
+        R, w = self.body.segment_kinematics(q, (self.imu_segments[m],), qd, self.scale())
+        return R[:, 0], w[:, 0]
+
+    def imu_attitude_pair(self, m: int, t_phone: Tensor, R_nps: Tensor) -> tuple[Tensor, Tensor]:
+        """(model R_nb, sensor-derived R_nn' R_n's R_sb), both (N, 3, 3)."""
+        R_nb = self.segment_orientation(m, t_phone)
+        meas = self.calib.R_nn_prime(m, t_phone) @ R_nps @ self.calib.R_sb()[m]
+        return R_nb, meas
+
+    def imu_gyro(self, m: int, t_phone: Tensor) -> Tensor:
+        """Predicted w_s (N, 3) rad/s."""
+        _, w_b = self.segment_rates(m, t_phone)
+        return predict_imu_gyro(w_b, self.calib.R_sb()[m])
+
+    @torch.no_grad()
+    def coordinates(self, t: Tensor, chunk: int = 4096) -> Tensor:
+        """q (N, 40) at phone times t (no grad)."""
+        return torch.cat([self.trajectory(t[i:i + chunk])[0] for i in range(0, len(t), chunk)])
+
+    @torch.no_grad()
+    def camera_orientations(self, t: Tensor) -> Tensor:
+        return matrix_to_quat(torch.cat([self.trajectory(t[i:i + 4096])[1] for i in range(0, len(t), 4096)]))

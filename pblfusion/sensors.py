@@ -1,0 +1,176 @@
+"""IMU and phone measurement models, their learnable calibration, and its closed-form initialisation.
+
+Conventions (TRIAL_FORMAT.md, paper eq. 4-7):
+
+* attitude:  R_nn'(t) R_n's(t) R_sb  ~  R_nb(t)                 (eq. 4-5; v_s = R_sb v_b)
+* IMU gyro:  w_s = R_sb w_b, w_b the segment angular velocity in segment axes (eq. 6)
+* phone gyro: w_c = vee(R_nc^T dR_nc/dt) (eq. 7); the phone reports w_d = R_dc w_c
+* clocks:    t_phone = t_imu + delta, one learned delta per clock, bounded by the manifest's bound_s
+
+R_nn'(t) is kept a rotation about the vertical (the home frame is gravity-aligned; DESIGN §6: a full
+3-D R_nn' absorbs video error into its tilt and triples the R_sb error). Its three SLERP knots at
+t0, T/2, T are therefore three headings, interpolated linearly — which *is* SLERP between rotations
+about a common axis.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from .rotations import matrix_to_quat, rot_z, rotvec_to_matrix, vee
+
+
+class ImuCalibration(nn.Module):
+    """Learnable calibration of M IMUs on C clocks.
+
+    R_sb = R_sb0 exp([r]x)     (R_sb0 a buffer: identity or the closed-form solution; any rotation)
+    R_nn'(t) = Rz(psi(t)), psi piecewise linear through 3 knots at ``knot_times``
+    delta_c = initial_c + bound_c tanh(z_c)
+    """
+
+    def __init__(self, names: list[str], segments: list[str], clocks: list[str],
+                 clock_names: list[str], offset_initial: list[float], offset_bound: list[float],
+                 knot_times: tuple[float, float, float]):
+        super().__init__()
+        M = len(names)
+        self.names, self.segments, self.clocks = list(names), list(segments), list(clocks)
+        self.clock_names = list(clock_names)
+        self.register_buffer("R_sb0", torch.eye(3).repeat(M, 1, 1))
+        self.rsb = nn.Parameter(torch.zeros(M, 3))
+        self.heading = nn.Parameter(torch.zeros(M, 3))
+        self.offset_z = nn.Parameter(torch.zeros(len(clock_names)))
+        self.register_buffer("offset_initial", torch.tensor(offset_initial, dtype=torch.float32))
+        self.register_buffer("offset_bound", torch.tensor(offset_bound, dtype=torch.float32))
+        self.register_buffer("knot_times", torch.tensor(knot_times, dtype=torch.float32))
+        self.clock_of = [self.clock_names.index(c) for c in clocks]
+
+    def R_sb(self) -> Tensor:
+        """(M, 3, 3) segment frame in sensor frame."""
+        return self.R_sb0 @ rotvec_to_matrix(self.rsb)
+
+    def delta(self) -> Tensor:
+        """(C,) clock offsets, seconds (t_phone = t_imu + delta)."""
+        return self.offset_initial + self.offset_bound * torch.tanh(self.offset_z)
+
+    def psi(self, m: int, t: Tensor) -> Tensor:
+        """Heading of IMU m's home frame at phone times t (N,), radians (linear between knots)."""
+        k = self.knot_times
+        h = self.heading[m]
+        u1 = ((t - k[0]) / (k[1] - k[0])).clamp(0, 1)
+        u2 = ((t - k[1]) / (k[2] - k[1])).clamp(0, 1)
+        return torch.where(t < k[1], h[0] + u1 * (h[1] - h[0]), h[1] + u2 * (h[2] - h[1]))
+
+    def R_nn_prime(self, m: int, t: Tensor) -> Tensor:
+        return rot_z(self.psi(m, t))
+
+    @torch.no_grad()
+    def set_initial(self, R_sb: Tensor | None = None, heading: Tensor | None = None,
+                    delta: Tensor | None = None) -> None:
+        """Re-centre the parametrisation on a closed-form solution (residual parameters reset)."""
+        if R_sb is not None:
+            self.R_sb0.copy_(R_sb)
+            self.rsb.zero_()
+        if heading is not None:
+            self.heading.copy_(heading)
+        if delta is not None:
+            z = ((delta - self.offset_initial) / self.offset_bound).clamp(-0.999, 0.999)
+            self.offset_z.copy_(torch.atanh(z))
+
+    @torch.no_grad()
+    def to_yaml_dict(self, R_nn_times: tuple[float, float, float]) -> dict:
+        R = self.R_sb().double()
+        imus = []
+        for m, (n, seg) in enumerate(zip(self.names, self.segments)):
+            qs = [matrix_to_quat(rot_z(self.heading[m, j].double())).tolist() for j in range(3)]
+            imus.append({"name": n, "segment": seg, "R_sb_wxyz": matrix_to_quat(R[m]).tolist(),
+                         "R_nn_prime_wxyz": qs, "R_nn_prime_times_s": [float(x) for x in R_nn_times]})
+        d = self.delta().double().tolist()
+        return {"imus": imus, "clocks": {c: {"offset_s": float(d[i])} for i, c in enumerate(self.clock_names)}}
+
+
+def predict_imu_gyro(w_b: Tensor, R_sb: Tensor) -> Tensor:
+    """w_s = R_sb w_b (paper eq. 6): (..., 3) segment angular velocity -> sensor axes."""
+    return (R_sb @ w_b[..., None])[..., 0]
+
+
+def predict_phone_gyro(R_nc: Tensor, dR_nc: Tensor) -> Tensor:
+    """w_c = vee(R_nc^T dR_nc/dt) (paper eq. 7): camera angular velocity in camera axes, rad/s."""
+    return vee(R_nc.transpose(-1, -2) @ dR_nc)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Closed-form initialisation (DESIGN §6), numpy: cheap, run once when the calibration starts.
+# ---------------------------------------------------------------------------------------------------
+
+@dataclass
+class OffsetEstimate:
+    delta_s: float
+    peak_correlation: float
+    at_bound: bool
+
+    @property
+    def trustworthy(self) -> bool:
+        return self.peak_correlation >= 0.7 and not self.at_bound
+
+
+def estimate_clock_offset(curves: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+                          initial_s: float, bound_s: float, step_s: float = 0.002) -> OffsetEstimate:
+    """Clock offset from gyro norms, independent of R_sb.
+
+    curves: per IMU on this clock, (t_imu (N,), |w_s| (N,), t_model (G,) phone clock, |w_b| (G,)) with
+    the model's |w_b| from the video fit on a dense grid. The normalised cross-correlation curves of
+    all IMUs on the clock are summed (a single slow segment alone can lock onto a wrong peak).
+    """
+    lags = np.arange(initial_s - bound_s, initial_s + bound_s + 0.5 * step_s, step_s)
+    total = np.zeros_like(lags)
+    for t_imu, w_meas, t_mod, w_mod in curves:
+        ok = np.isfinite(w_meas)
+        t_imu, w_meas = t_imu[ok], w_meas[ok]
+        corr = np.full(lags.shape, -1.0)
+        for i, d in enumerate(lags):
+            tp = t_imu + d
+            inside = (tp >= t_mod[0]) & (tp <= t_mod[-1])
+            if inside.sum() < 20:
+                continue
+            a = w_meas[inside]
+            b = np.interp(tp[inside], t_mod, w_mod)
+            a, b = a - a.mean(), b - b.mean()
+            den = math.sqrt(float((a * a).sum() * (b * b).sum())) + 1e-12
+            corr[i] = float((a * b).sum()) / den
+        total += corr
+    total /= max(len(curves), 1)
+    i = int(np.argmax(total))
+    return OffsetEstimate(float(lags[i]), float(total[i]), i in (0, len(lags) - 1))
+
+
+def solve_sensor_rotation(R_nb: np.ndarray, R_nps: np.ndarray, n_heading: int = 720
+                          ) -> tuple[np.ndarray, float, float]:
+    """min over psi, R_sb of sum_t || R_nb(t) - Rz(psi) R_n's(t) R_sb ||_F^2.
+
+    R_nb: (N, 3, 3) model segment orientations; R_nps: (N, 3, 3) measured R_n's at the same times.
+    For fixed psi, R_sb is the orthogonal Procrustes solution of M = sum_t B_t^T A_t with
+    B_t = Rz(psi) R_n's(t), A_t = R_nb(t); psi is grid-searched (n_heading tiny SVDs).
+    Returns R_sb (3, 3), psi (rad) and the RMS angle (deg) of the fit.
+    """
+    psi = np.linspace(-np.pi, np.pi, n_heading, endpoint=False)
+    c, s = np.cos(psi), np.sin(psi)
+    Rz = np.zeros((n_heading, 3, 3))
+    Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
+    # M(psi) = sum_t R_n's^T Rz^T R_nb = sum_t R_n's(t)^T Rz(psi)^T R_nb(t)
+    # linear in Rz: precompute the 9 products
+    M = np.einsum("tji,pkj,tkl->pil", R_nps, Rz, R_nb)
+    U, S, Vt = np.linalg.svd(M)
+    d = np.sign(np.linalg.det(U @ Vt))
+    score = S[:, 0] + S[:, 1] + d * S[:, 2]
+    p = int(np.argmax(score))
+    D = np.diag([1.0, 1.0, d[p]])
+    R_sb = U[p] @ D @ Vt[p]
+    pred = Rz[p] @ R_nps @ R_sb
+    cos = np.clip((np.einsum("tij,tij->t", pred, R_nb) - 1) / 2, -1, 1)
+    rms = float(np.degrees(np.sqrt(np.mean(np.arccos(cos) ** 2))))
+    return R_sb, float(psi[p]), rms
