@@ -26,6 +26,8 @@ fit:
   threads: 2                  # torch CPU threads
   progress: true              # tqdm progress bar with the current loss terms
   residual_chunk: 2048        # samples per chunk when computing the Table I residuals
+  warmup_steps: 150           # warm start of camera + root onto phone attitude / detections (decisions.md)
+  warmup_lr: 1.0e-2
 
 hydra:
   job:

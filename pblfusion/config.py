@@ -31,6 +31,8 @@ class FitSection:
     threads: int = 2
     progress: bool = True
     residual_chunk: int = 2048
+    warmup_steps: int = 150
+    warmup_lr: float = 1e-2
 
 
 @dataclass

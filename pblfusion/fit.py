@@ -37,12 +37,14 @@ from . import export
 from .body import BodyModel
 from .body.names import COORDINATE_NAMES, SCALE_NAMES, SEGMENT_NAMES
 from .config import FitConfig, register
+from .rotations import geodesic_angle
 from .losses import (attitude_residual_deg, huber, keypoint_residual_cm, reprojection_residual_px,
                      vector_residual_deg_s, weighted_mean)
 from .metrics import HIP_KNEE_COORDINATES, compare_angles
-from .model import FitData, FusionModel, occlusion_window, prepare_data, sensor_side
+from .model import (FitData, FusionModel, camera_targets, median_heading, occlusion_window, pelvis_targets,
+                    prepare_data, sensor_side)
 from .schedule import Anneal, exponential_lr
-from .sensors import estimate_clock_offset, solve_sensor_rotation
+from .sensors import estimate_clock_offset, predict_imu_gyro, predict_phone_gyro, solve_sensor_rotation
 from .trial import Trial, TrialError, load_trial
 
 log = logging.getLogger("pblfusion.fit")
@@ -75,76 +77,126 @@ class FitResult:
 # ---------------------------------------------------------------------------------------------------
 
 class Objective:
-    """Every loss term, per stream, on given sample indices: random ones for training, all of them
-    (in chunks) for the Table I residuals. Residuals come back in reporting units."""
+    """Every loss term on given sample indices of every stream: random ones for training, all of them
+    (in chunks) for the Table I residuals. All streams share two trajectory evaluations (one plain,
+    one with forward-mode time derivatives) and one kinematics call per kind, so the per-step op
+    count does not grow with the number of IMUs (measured: benchmarks/bench_fit.py)."""
 
     def __init__(self, model: FusionModel, data: FitData, cfg: FitConfig):
         self.model, self.data, self.cfg = model, data, cfg
         self.sensors_on = False
+        segs = list(dict.fromkeys(model.imu_segments))
+        self.segs = tuple(segs)
+        self.seg_of_imu = torch.tensor([segs.index(s) for s in model.imu_segments], dtype=torch.long)
 
-    # -- one function per stream ----------------------------------------------------------------
-    def video(self, i: torch.Tensor):
-        """3D keypoint (eq. 8) and reprojection (eq. 9) terms on frames i."""
+    def evaluate(self, idx: dict) -> dict:
+        """idx: stream -> sample indices; streams 'video', 'phone_gyro', 'phone_attitude',
+        ('imu_attitude', k), ('imu_gyro', k). Returns stream -> dict of residual tensors (reporting
+        units) and, for video, the confidence and validity of each residual."""
         m, d, L = self.model, self.data, self.cfg.loss
-        kp, R_nc, _ = m.keypoints(d.t_video[i])
-        pm = kp[:, d.kp_index]
-        conf = d.conf[i]
-        valid = conf > 0
-        r3 = keypoint_residual_cm(pm, d.kp3d[i], R_nc, valid)
-        r2 = reprojection_residual_px(pm, R_nc, d.kp2d[i], d.camera)
-        return (weighted_mean(huber(r3, L.keypoint.huber_delta), conf),
-                weighted_mean(huber(r2, L.reprojection.huber_delta), conf), r3[valid], r2[valid])
+        plain_t, plain_keys, rate_t, rate_keys = [], [], [], []
+        imu_tp = {}
+        for key, i in idx.items():
+            kind = key if isinstance(key, str) else key[0]
+            if kind == "video":
+                plain_t.append(d.t_video[i]); plain_keys.append(key)
+            elif kind == "phone_attitude":
+                plain_t.append(d.t_patt[i]); plain_keys.append(key)
+            elif kind == "phone_gyro":
+                rate_t.append(d.t_pgyro[i]); rate_keys.append(key)
+            else:
+                k = key[1]
+                imu = d.imus[k]
+                t_imu = imu.t_att[i] if kind == "imu_attitude" else imu.t_gyro[i]
+                tp = m.imu_times(k, t_imu)
+                imu_tp[key] = tp
+                (plain_t if kind == "imu_attitude" else rate_t).append(tp.clamp(d.t0, d.t1))
+                (plain_keys if kind == "imu_attitude" else rate_keys).append(key)
+        out: dict = {}
+        traj = m.trajectory
+        if plain_t:
+            sizes = [len(x) for x in plain_t]
+            q_all, R_all = traj(torch.cat(plain_t))
+            qs, Rs = q_all.split(sizes), R_all.split(sizes)
+            att_rows = [(key, q, R) for key, q, R in zip(plain_keys, qs, Rs) if not isinstance(key, str)]
+            for key, q, R in zip(plain_keys, qs, Rs):
+                i = idx[key]
+                if key == "video":
+                    kp = m.body(q, None, m.scale(), m.marker_offsets).keypoints[:, d.kp_index]
+                    conf = d.conf[i]
+                    valid = conf > 0
+                    out["video"] = {"r3": keypoint_residual_cm(kp, d.kp3d[i], R, valid),
+                                    "r2": reprojection_residual_px(kp, R, d.kp2d[i], d.camera),
+                                    "conf": conf, "valid": valid}
+                elif key == "phone_attitude":
+                    out[key] = {"r": attitude_residual_deg(R, d.R_nc_meas[i])}
+            if att_rows:
+                q_att = torch.cat([q for _, q, _ in att_rows])
+                R_seg, _ = m.body.segment_kinematics(q_att, self.segs, None, m.scale())
+                rows = torch.cat([self.seg_of_imu[key[1]].expand(len(q)) for key, q, _ in att_rows])
+                R_nb_all = R_seg[torch.arange(len(rows)), rows].split([len(q) for _, q, _ in att_rows])
+                R_sb = m.calib.R_sb()
+                for (key, _, _), R_nb in zip(att_rows, R_nb_all):
+                    k, tp = key[1], imu_tp[key]
+                    meas = m.calib.R_nn_prime(k, tp.clamp(d.t0, d.t1)) @ d.imus[k].R_nps[idx[key]] @ R_sb[k]
+                    out[key] = {"r": attitude_residual_deg(R_nb, meas), "inside": (tp >= d.t0) & (tp <= d.t1)}
+        if rate_t:
+            sizes = [len(x) for x in rate_t]
+            q_all, qd_all, R_all, Rd_all = traj.with_rates(torch.cat(rate_t))
+            parts = list(zip(rate_keys, q_all.split(sizes), qd_all.split(sizes), R_all.split(sizes),
+                             Rd_all.split(sizes)))
+            gyro_rows = [p for p in parts if not isinstance(p[0], str)]
+            for key, q, qd, R, Rd in parts:
+                if key == "phone_gyro":
+                    out[key] = {"r": vector_residual_deg_s(predict_phone_gyro(R, Rd), d.w_c[idx[key]])}
+            if gyro_rows:
+                q_g = torch.cat([p[1] for p in gyro_rows])
+                qd_g = torch.cat([p[2] for p in gyro_rows])
+                _, w_seg = m.body.segment_kinematics(q_g, self.segs, qd_g, m.scale())
+                rows = torch.cat([self.seg_of_imu[p[0][1]].expand(len(p[1])) for p in gyro_rows])
+                w_all = w_seg[torch.arange(len(rows)), rows].split([len(p[1]) for p in gyro_rows])
+                R_sb = m.calib.R_sb()
+                for p, w_b in zip(gyro_rows, w_all):
+                    key = p[0]
+                    k, tp = key[1], imu_tp[key]
+                    w_hat = predict_imu_gyro(w_b, R_sb[k])
+                    out[key] = {"r": vector_residual_deg_s(w_hat, d.imus[k].w_s[idx[key]]),
+                                "inside": (tp >= d.t0) & (tp <= d.t1)}
+        return out
 
-    def phone_gyro(self, j: torch.Tensor):
-        _, w_c = self.model.camera(self.data.t_pgyro[j], rates=True)
-        r = vector_residual_deg_s(w_c, self.data.w_c[j])
-        return (r * r).mean(), r
-
-    def phone_attitude(self, j: torch.Tensor):
-        R, _ = self.model.camera(self.data.t_patt[j], rates=False)
-        r = attitude_residual_deg(R, self.data.R_nc_meas[j])
-        return (r * r).mean(), r
-
-    def imu_attitude(self, k: int, j: torch.Tensor):
-        m, d = self.model, self.data
-        imu = d.imus[k]
-        tp = m.imu_times(k, imu.t_att[j])
-        inside = (tp >= d.t0) & (tp <= d.t1)
-        R_nb, meas = m.imu_attitude_pair(k, tp.clamp(d.t0, d.t1), imu.R_nps[j])
-        r = attitude_residual_deg(R_nb, meas)
-        return weighted_mean(r * r, inside.float()), r[inside]
-
-    def imu_gyro(self, k: int, j: torch.Tensor):
-        m, d = self.model, self.data
-        imu = d.imus[k]
-        tp = m.imu_times(k, imu.t_gyro[j])
-        inside = (tp >= d.t0) & (tp <= d.t1)
-        r = vector_residual_deg_s(m.imu_gyro(k, tp.clamp(d.t0, d.t1)), imu.w_s[j])
-        return weighted_mean(r * r, inside.float()), r[inside]
+    def _streams(self) -> dict:
+        """stream key -> number of samples."""
+        d, L = self.data, self.cfg.loss
+        s = {"video": len(d.t_video)}
+        if d.t_pgyro is not None and L.phone_gyro.weight > 0:
+            s["phone_gyro"] = len(d.t_pgyro)
+        if d.t_patt is not None and L.phone_attitude.weight > 0:
+            s["phone_attitude"] = len(d.t_patt)
+        if self.sensors_on:
+            for k, imu in enumerate(d.imus):
+                if imu.t_att is not None:
+                    s[("imu_attitude", k)] = len(imu.t_att)
+                if imu.t_gyro is not None:
+                    s[("imu_gyro", k)] = len(imu.t_gyro)
+        return s
 
     # -- training -----------------------------------------------------------------------------
     def terms(self, gen: torch.Generator, n: int) -> dict[str, torch.Tensor]:
-        """Unweighted loss terms on ``n`` random samples of every stream."""
-        m, d, L = self.model, self.data, self.cfg.loss
-
-        def pick(total: int) -> torch.Tensor:
-            return torch.randint(0, total, (n,), generator=gen)
-
-        out: dict[str, torch.Tensor] = {}
-        out["keypoint"], out["reprojection"], _, _ = self.video(pick(len(d.t_video)))
-        if d.t_pgyro is not None and L.phone_gyro.weight > 0:
-            out["phone_gyro"], _ = self.phone_gyro(pick(len(d.t_pgyro)))
-        if d.t_patt is not None and L.phone_attitude.weight > 0:
-            out["phone_attitude"], _ = self.phone_attitude(pick(len(d.t_patt)))
-        if self.sensors_on:
-            att = [self.imu_attitude(k, pick(len(x.t_att)))[0] for k, x in enumerate(d.imus)
-                   if x.t_att is not None]
-            gyr = [self.imu_gyro(k, pick(len(x.t_gyro)))[0] for k, x in enumerate(d.imus)
-                   if x.t_gyro is not None]
-            if att:
-                out["imu_attitude"] = torch.stack(att).mean()
-            if gyr:
-                out["imu_gyro"] = torch.stack(gyr).mean()
+        """Unweighted loss terms on ``n`` random samples of every stream (each at its own times)."""
+        L, m = self.cfg.loss, self.model
+        idx = {k: torch.randint(0, total, (n,), generator=gen) for k, total in self._streams().items()}
+        ev = self.evaluate(idx)
+        v = ev["video"]
+        out = {"keypoint": weighted_mean(huber(v["r3"], L.keypoint.huber_delta), v["conf"]),
+               "reprojection": weighted_mean(huber(v["r2"], L.reprojection.huber_delta), v["conf"])}
+        for key in ("phone_gyro", "phone_attitude"):
+            if key in ev:
+                out[key] = ev[key]["r"].square().mean()
+        for kind in ("imu_attitude", "imu_gyro"):
+            per = [weighted_mean(e["r"].square(), e["inside"].float()) for key, e in ev.items()
+                   if not isinstance(key, str) and key[0] == kind]
+            if per:
+                out[kind] = torch.stack(per).mean()  # averaged over sensors (eq. 10-11)
         out["marker_offsets"] = m.marker_offsets.square().sum()
         out["scale_prior"] = m.log_scale.square().sum()
         return out
@@ -153,33 +205,35 @@ class Objective:
     @torch.no_grad()
     def residuals(self) -> dict:
         """Table I residuals averaged over every sample of every stream (paper §II.K 1-5)."""
-        d, c = self.data, self.cfg.fit.residual_chunk
-
-        def chunks(total: int):
-            return [torch.arange(lo, min(lo + c, total)) for lo in range(0, total, c)]
+        c = self.cfg.fit.residual_chunk
+        acc: dict = {}
+        streams = self._streams()
+        if self.data.t_patt is not None:
+            streams["phone_attitude"] = len(self.data.t_patt)
+        for key, total in streams.items():
+            for lo in range(0, total, c):
+                e = self.evaluate({key: torch.arange(lo, min(lo + c, total))})[key]
+                if key == "video":
+                    acc.setdefault("keypoint_cm", []).append(e["r3"][e["valid"]])
+                    acc.setdefault("reprojection_px", []).append(e["r2"][e["valid"]])
+                elif isinstance(key, str):
+                    acc.setdefault(key, []).append(e["r"])
+                else:
+                    acc.setdefault(key, []).append(e["r"][e["inside"]])
 
         def mean(parts) -> float | None:
             x = torch.cat(parts) if parts else torch.zeros(0)
             return float(x.mean()) if len(x) else None
 
-        kp, rp = [], []
-        for i in chunks(len(d.t_video)):
-            _, _, r3, r2 = self.video(i)
-            kp.append(r3), rp.append(r2)
-        res = {"keypoint_cm": mean(kp), "reprojection_px": mean(rp), "phone_gyro_deg_s": None,
-               "imu_gyro_deg_s": None, "attitude_deg": None}
-        if d.t_pgyro is not None:
-            res["phone_gyro_deg_s"] = mean([self.phone_gyro(j)[1] for j in chunks(len(d.t_pgyro))])
-        if d.t_patt is not None:
-            res["phone_attitude_deg"] = mean([self.phone_attitude(j)[1] for j in chunks(len(d.t_patt))])
-        if self.sensors_on and d.imus:
-            att = [mean([self.imu_attitude(k, j)[1] for j in chunks(len(x.t_att))])
-                   for k, x in enumerate(d.imus) if x.t_att is not None]
-            gyr = [mean([self.imu_gyro(k, j)[1] for j in chunks(len(x.t_gyro))])
-                   for k, x in enumerate(d.imus) if x.t_gyro is not None]
-            att, gyr = [a for a in att if a is not None], [g for g in gyr if g is not None]
-            res["attitude_deg"] = float(np.mean(att)) if att else None      # averaged across sensors
-            res["imu_gyro_deg_s"] = float(np.mean(gyr)) if gyr else None
+        res = {"keypoint_cm": mean(acc.get("keypoint_cm", [])),
+               "reprojection_px": mean(acc.get("reprojection_px", [])),
+               "phone_gyro_deg_s": mean(acc["phone_gyro"]) if "phone_gyro" in acc else None,
+               "imu_gyro_deg_s": None, "attitude_deg": None,
+               "phone_attitude_deg": mean(acc["phone_attitude"]) if "phone_attitude" in acc else None}
+        for kind, name in (("imu_attitude", "attitude_deg"), ("imu_gyro", "imu_gyro_deg_s")):
+            per = [mean(v) for k, v in acc.items() if not isinstance(k, str) and k[0] == kind]
+            per = [x for x in per if x is not None]
+            res[name] = float(np.mean(per)) if per else None  # averaged across sensors
         return res
 
 
@@ -306,6 +360,7 @@ class Fitter:
         self.gen = torch.Generator().manual_seed(cfg.seed)
         self.step = 0
         self.calib_initialised = False
+        self.warmed_up = False
         self.history: list[dict] = []
         self.notes: list[str] = [f"camera initialised from {self.model.camera_init}",
                                  f"pelvis initialised at the {self.model.pose_init}"]
@@ -321,7 +376,7 @@ class Fitter:
     def state(self) -> dict:
         return {"step": self.step, "model": self.model.state_dict(), "optim": self.optim.state_dict(),
                 "gen": self.gen.get_state(), "history": self.history, "notes": self.notes,
-                "calib_initialised": self.calib_initialised, "trial_id": self.trial.id,
+                "calib_initialised": self.calib_initialised, "warmed_up": self.warmed_up, "trial_id": self.trial.id,
                 "config": OmegaConf.to_container(OmegaConf.structured(self.cfg))
                 if not isinstance(self.cfg, DictConfig) else OmegaConf.to_container(self.cfg)}
 
@@ -339,7 +394,47 @@ class Fitter:
         self.gen.set_state(st["gen"])
         self.step, self.history, self.notes = st["step"], st["history"], st["notes"]
         self.calib_initialised = st["calib_initialised"]
+        self.warmed_up = st.get("warmed_up", True)
         self.objective.sensors_on = self.calib_initialised
+
+    # -- warm start ------------------------------------------------------------------------------
+    def warmup(self) -> None:
+        """Regress the camera and root outputs of the trajectory onto a first guess before the fit.
+
+        Targets at every video frame: R_nc from the phone attitude (or the integrated phone gyro), the
+        pelvis origin at the detected pelvis rotated into {n}, the heading from the detected hips;
+        every joint stays at the initial pose. No kinematics are evaluated, so this is cheap.
+        Decision and measurements: docs/decisions.md.
+        """
+        n_steps = self.cfg.fit.warmup_steps
+        if n_steps <= 0 or self.warmed_up:
+            return
+        d, traj = self.data, self.model.trajectory
+        R_t, src = camera_targets(d, traj.head.R_nc0)
+        pel = pelvis_targets(d, R_t)
+        psi = median_heading(d, R_t)
+        q0 = traj.head(torch.zeros(1, traj.head.bias.shape[0] + 3))[0][0].detach()
+        C = {n: i for i, n in enumerate(COORDINATE_NAMES)}
+        joints = torch.tensor([i for n, i in C.items() if not n.startswith("pelvis_t") and n != "pelvis_rotation"])
+        opt = torch.optim.Adam(traj.parameters(), lr=self.cfg.fit.warmup_lr)
+        n = min(self.cfg.fit.samples_per_stream, len(d.t_video))
+        for _ in range(n_steps):
+            i = torch.randint(0, len(d.t_video), (n,), generator=self.gen)
+            q, R = traj(d.t_video[i])
+            loss = geodesic_angle(R, R_t[i]).square().mean()
+            loss = loss + (q[:, joints] - q0[joints]).square().mean()
+            if pel is not None:
+                ok, target = pel
+                w = ok[i].float()
+                loss = loss + (w[:, None] * (q[:, :3] - target[i]).square()).sum() / w.sum().clamp_min(1)
+            if psi is not None:
+                loss = loss + (q[:, C["pelvis_rotation"]] - psi).square().mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+        self.warmed_up = True
+        self.notes.append(f"warm start: {n_steps} steps onto camera targets from the {src}, detected pelvis "
+                          f"and hips (final warm-up loss {float(loss):.3g})")
 
     # -- steps -------------------------------------------------------------------------------------
     def _maybe_start_calibration(self) -> None:
@@ -375,13 +470,14 @@ class Fitter:
         loss.backward()
         _check_grads(self.model, self.step)
         self.optim.step()
-        rec = {"step": self.step, "loss": float(loss)} | {k: float(v) for k, v in terms.items()}
+        rec = {"step": self.step, "loss": float(loss.detach())} | {k: float(v.detach()) for k, v in terms.items()}
         self.step += 1
         return rec
 
     def run(self, progress: bool = True) -> None:
         total = self.cfg.fit.steps
         every = max(self.cfg.fit.checkpoint_every, 1)
+        self.warmup()
         bar = None
         if progress:
             from tqdm import tqdm

@@ -164,10 +164,62 @@ def initial_pose(body: BodyModel, data: FitData, R_nc0: Tensor, default_depth_m:
     C = {n: i for i, n in enumerate(COORDINATE_NAMES)}
     # OpenSim ground axes in {n}: x -> x, y (up) -> z, z -> -y
     q[C["pelvis_tx"]], q[C["pelvis_ty"]], q[C["pelvis_tz"]] = p_n[0], p_n[2], -p_n[1]
-    # face the camera: the pelvis' forward (+x) points back at the camera, horizontally
-    fwd = -p_n[:2] / p_n[:2].norm().clamp_min(1e-6)
-    q[C["pelvis_rotation"]] = torch.atan2(-fwd[1], fwd[0])  # rotation about OpenSim y (= world z) ...
+    psi = median_heading(data, R_nc0[None].expand(len(data.t_video), 3, 3))
+    if psi is not None:
+        q[C["pelvis_rotation"]] = psi
+        src += ", heading from the detected hips"
     return q, src
+
+
+def median_heading(data: FitData, R_nc: Tensor) -> float | None:
+    """Pelvis heading (pelvis_rotation, rad) from the detected hip centres: the pelvis' right axis in
+    {n} at heading psi is (sin psi, -cos psi, 0), so psi = atan2(r_x, -r_y) with r = rhip - lhip."""
+    names = [KEYPOINT_NAMES[i] for i in data.kp_index.tolist()]
+    if "rhip" not in names or "lhip" not in names:
+        return None
+    a, b = names.index("rhip"), names.index("lhip")
+    ok = (data.conf[:, a] > 0) & (data.conf[:, b] > 0)
+    if not bool(ok.any()):
+        return None
+    r = (R_nc[ok] @ (data.kp3d[ok, a] - data.kp3d[ok, b])[..., None])[..., 0]
+    h = r[:, :2] / r[:, :2].norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    m = h.mean(0)  # circular mean of the right-axis direction
+    return float(torch.atan2(m[0], -m[1]))
+
+
+def camera_targets(data: FitData, R_nc0: Tensor) -> tuple[Tensor, str]:
+    """A first guess of R_nc at every video frame: the phone attitude (SLERP), else the phone gyro
+    integrated from R_nc0, else R_nc0. Used only to warm-start the trajectory."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    t = data.t_video.double().numpy()
+    if data.R_nc_meas is not None and len(data.R_nc_meas) > 1:
+        ta = data.t_patt.double().numpy()
+        sl = Slerp(ta, Rotation.from_matrix(data.R_nc_meas.double().numpy()))
+        R = sl(np.clip(t, ta[0], ta[-1])).as_matrix()
+        return torch.tensor(R, dtype=torch.float32), "phone attitude"
+    if data.w_c is not None and len(data.w_c) > 1:
+        tg = data.t_pgyro.double().numpy()
+        w = data.w_c.double().numpy()
+        Rs = [Rotation.from_matrix(R_nc0.double().numpy())]
+        for k in range(len(tg) - 1):  # R_nc(t + dt) = R_nc(t) exp(w_c dt)  (w_c in camera axes)
+            Rs.append(Rs[-1] * Rotation.from_rotvec(w[k] * (tg[k + 1] - tg[k])))
+        sl = Slerp(tg, Rotation.concatenate(Rs))
+        # anchor the integration at the middle of the video rather than its start
+        R = sl(np.clip(t, tg[0], tg[-1])).as_matrix()
+        return torch.tensor(R, dtype=torch.float32), "phone gyro integrated"
+    return R_nc0[None].expand(len(t), 3, 3).clone(), "constant"
+
+
+def pelvis_targets(data: FitData, R_nc: Tensor) -> tuple[Tensor, Tensor] | None:
+    """(valid (F,), pelvis origin target (F, 3) in OpenSim ground axes) from the detected pelvis."""
+    names = [KEYPOINT_NAMES[i] for i in data.kp_index.tolist()]
+    if "pelv" not in names:
+        return None
+    j = names.index("pelv")
+    ok = data.conf[:, j] > 0
+    p_n = (R_nc @ data.kp3d[:, j, :, None])[..., 0]
+    return ok, torch.stack([p_n[:, 0], p_n[:, 2], -p_n[:, 1]], dim=-1)
 
 
 class FusionModel(nn.Module):

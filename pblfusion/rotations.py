@@ -54,6 +54,21 @@ def rotvec_to_matrix(v: Tensor, eps: float = 1e-6) -> Tensor:
     return eye + a[..., None, None] * K + b[..., None, None] * (K @ K)
 
 
+def right_jacobian(v: Tensor, eps: float = 1e-6) -> Tensor:
+    """Right Jacobian of SO(3) at rotation vector v (..., 3) -> (..., 3, 3):
+    vee(exp(v)^T d/dt exp(v)) = J_r(v) dv/dt, J_r = I - b K + c K^2 with b = (1 - cos t)/t^2,
+    c = (t - sin t)/t^3 (Taylor branch below eps, safe in every mode of differentiation)."""
+    x = (v * v).sum(-1)
+    small = x < eps
+    xs = torch.where(small, torch.ones_like(x), x)
+    t = torch.sqrt(xs)
+    b = torch.where(small, 0.5 - x / 24.0 + x * x / 720.0, (1.0 - torch.cos(t)) / xs)
+    c = torch.where(small, 1.0 / 6.0 - x / 120.0 + x * x / 5040.0, (t - torch.sin(t)) / (xs * t))
+    K = skew(v)
+    eye = torch.eye(3, dtype=v.dtype, device=v.device).expand(K.shape)
+    return eye - b[..., None, None] * K + c[..., None, None] * (K @ K)
+
+
 def matrix_to_rotvec(R: Tensor) -> Tensor:
     """(..., 3, 3) -> (..., 3) rotation vector."""
     return roma.rotmat_to_rotvec(R)

@@ -19,9 +19,10 @@ import torch
 from torch import Tensor, nn
 
 from .body.names import COORDINATE_NAMES, TRANSLATION_COORDINATES
-from .rotations import rotvec_to_matrix
+from .rotations import right_jacobian, rotvec_to_matrix, skew
 
 N_COORD = len(COORDINATE_NAMES)
+FREE_ROTATIONS = ("pelvis_rotation",)
 N_RAW = N_COORD + 3  # 40 pose values + camera rotation vector
 
 
@@ -30,7 +31,7 @@ class PoseHead(nn.Module):
 
     rotational coordinate i: ``c_i + h_i tanh(u_i + b_i)`` — bounded to the joint range [c-h, c+h],
         with ``b_i`` chosen so ``u = 0`` gives the initial pose;
-    translations: ``p0 + u`` metres (free);
+    translations and the heading ``pelvis_rotation``: ``q0 + u`` (free);
     camera: ``R_nc = R_nc0 exp([u_cam]x)``, a rotation vector about an initial orientation (the paper
         found a rotation vector more stable than a quaternion).
     """
@@ -38,7 +39,9 @@ class PoseHead(nn.Module):
     def __init__(self, ranges: Tensor, q_init: Tensor, R_nc0: Tensor, range_margin: float = 0.02):
         super().__init__()
         lo, hi = ranges[:, 0].float(), ranges[:, 1].float()
-        is_t = torch.tensor([n in TRANSLATION_COORDINATES for n in COORDINATE_NAMES])
+        # free (unbounded) outputs: the translations and the heading (a walker may face any direction
+        # of the arbitrary global frame; OpenSim's +-90 deg pelvis_rotation range is a model artefact)
+        is_t = torch.tensor([n in TRANSLATION_COORDINATES + FREE_ROTATIONS for n in COORDINATE_NAMES])
         c, h = 0.5 * (lo + hi), 0.5 * (hi - lo)
         # start strictly inside the range: tanh^-1 of a bound is infinite
         frac = ((q_init.float() - c) / h).clamp(-1 + range_margin, 1 - range_margin)
@@ -56,6 +59,23 @@ class PoseHead(nn.Module):
         R_nc = self.R_nc0 @ rotvec_to_matrix(u[..., N_COORD:])
         return q, R_nc
 
+    def with_rate(self, u: Tensor, du: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """The head and its time derivative by the chain rule, given u and du/dt (..., 43).
+
+        qdot = du (free) or h (1 - tanh^2) du; the camera's angular velocity in camera axes is
+        w_c = J_r(u_cam) du_cam with the right Jacobian of SO(3), and dR_nc/dt = R_nc [w_c]x.
+        Equal to torch.func.jvp through :meth:`forward` (tests/test_trajectory.py), at a fraction of the
+        cost: forward-mode AD over these ~40 elementwise ops costs more than the network itself.
+        """
+        uq, duq = u[..., :N_COORD], du[..., :N_COORD]
+        th = torch.tanh(uq + self.bias)
+        q = torch.where(self.is_translation, self.centre + uq, self.centre + self.half_range * th)
+        qd = torch.where(self.is_translation, duq, self.half_range * (1 - th * th) * duq)
+        v, dv = u[..., N_COORD:], du[..., N_COORD:]
+        R_nc = self.R_nc0 @ rotvec_to_matrix(v)
+        w_c = (right_jacobian(v) @ dv[..., None])[..., 0]
+        return q, qd, R_nc, R_nc @ skew(w_c)
+
 
 class Trajectory(nn.Module):
     """Base: subclasses implement :meth:`raw` (t (N,) seconds, phone clock -> (N, 43))."""
@@ -72,10 +92,15 @@ class Trajectory(nn.Module):
         """t: (N,) -> q (N, 40), R_nc (N, 3, 3)."""
         return self.head(self.raw(t))
 
+    def raw_with_rate(self, t: Tensor) -> tuple[Tensor, Tensor]:
+        """u(t) and du/dt by forward-mode AD in time (torch.func.jvp)."""
+        return torch.func.jvp(self.raw, (t,), (torch.ones_like(t),))
+
     def with_rates(self, t: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """q, qdot (N, 40) and R_nc, dR_nc/dt (N, 3, 3) by forward-mode AD in time (torch.func.jvp)."""
-        (q, R), (qd, Rd) = torch.func.jvp(self.forward, (t,), (torch.ones_like(t),))
-        return q, qd, R, Rd
+        """q, qdot (N, 40) and R_nc, dR_nc/dt (N, 3, 3): the network's time derivative by
+        ``torch.func.jvp``, then the chain rule through the output head."""
+        u, du = self.raw_with_rate(t)
+        return self.head.with_rate(u, du)
 
 
 class FourierMLP(Trajectory):
@@ -130,8 +155,26 @@ class SplineTrajectory(Trajectory):
         w1 = (3 * s3 - 6 * s2 + 4) / 6
         w2 = (-3 * s3 + 3 * s2 + 3 * s + 1) / 6
         w3 = s3 / 6
-        P = self.ctrl
-        return w0 * P[i] + w1 * P[i + 1] + w2 * P[i + 2] + w3 * P[i + 3]
+        return self._blend(i, (w0, w1, w2, w3))
+
+    def _blend(self, i: Tensor, w: tuple[Tensor, ...]) -> Tensor:
+        # one gather of the 4 control points of every sample (index_select: fast backward)
+        P = torch.index_select(self.ctrl, 0, (i[:, None] + torch.arange(4)).reshape(-1)).view(-1, 4, N_RAW)
+        return (torch.cat(w, dim=-1)[..., None] * P).sum(1)
+
+    def raw_with_rate(self, t: Tensor) -> tuple[Tensor, Tensor]:
+        """u and du/dt in closed form (the B-spline's derivative basis): equal to torch.func.jvp of
+        :meth:`raw` (tests/test_trajectory.py), without forward-mode AD's overhead."""
+        x = ((t - self.t0) / self.dt).clamp(0.0, self.n_seg - 1e-6)
+        i = torch.floor(x.detach()).long().clamp(0, self.n_seg - 1)
+        s = (x - i)[..., None]
+        s2, s3 = s * s, s * s * s
+        w = ((1 - s) ** 3 / 6, (3 * s3 - 6 * s2 + 4) / 6, (-3 * s3 + 3 * s2 + 3 * s + 1) / 6, s3 / 6)
+        dw = (-(1 - s) ** 2 / 2, (3 * s2 - 4 * s) / 2, (-3 * s2 + 2 * s + 1) / 2, s2 / 2)
+        P = torch.index_select(self.ctrl, 0, (i[:, None] + torch.arange(4)).reshape(-1)).view(-1, 4, N_RAW)
+        u = (torch.cat(w, dim=-1)[..., None] * P).sum(1)
+        du = (torch.cat(dw, dim=-1)[..., None] * P).sum(1) / self.dt
+        return u, du
 
 
 def build_trajectory(kind: str, t0: float, t1: float, head: PoseHead, **kw) -> Trajectory:
