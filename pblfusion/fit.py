@@ -434,7 +434,7 @@ class Fitter:
             opt.step()
         self.warmed_up = True
         self.notes.append(f"warm start: {n_steps} steps onto camera targets from the {src}, detected pelvis "
-                          f"and hips (final warm-up loss {float(loss):.3g})")
+                          f"and hips (final warm-up loss {float(loss.detach()):.3g})")
 
     # -- steps -------------------------------------------------------------------------------------
     def _maybe_start_calibration(self) -> None:
@@ -643,7 +643,7 @@ def _discard_run_dir(run_dir: Path) -> None:
 
 
 def run(cfg: FitConfig, run_dir: str | os.PathLike, body: BodyModel | None = None,
-        progress: bool | None = None) -> FitResult | None:
+        progress: bool | None = None, resolved_config: dict | None = None) -> FitResult | None:
     """Fit one trial into ``run_dir``. Returns None when the run was already complete (skipped)."""
     run_dir = Path(run_dir)
     t_start = time.perf_counter()
@@ -664,6 +664,8 @@ def run(cfg: FitConfig, run_dir: str | os.PathLike, body: BodyModel | None = Non
         raise FitError(f"trial {trial.id!r} ({trial_dir}) has no IMUs, so a fusion fit is impossible; "
                        f"run a video fit instead: fit.mode=video")
     run_dir.mkdir(parents=True, exist_ok=True)
+    export.write_yaml(run_dir / "config_resolved.yaml",
+                      resolved_config or OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True))
     fitter = Fitter(trial, cfg, run_dir, body)
     ck = run_dir / CHECKPOINT
     if ck.exists() and (cfg.fit.resume or cfg.fit.skip_if_done):
@@ -694,9 +696,8 @@ def main(dcfg: DictConfig) -> None:
 
     cfg: FitConfig = OmegaConf.to_object(dcfg)  # typed; typos already failed against the schema
     run_dir = Path(HydraConfig.get().runtime.output_dir)
-    export.write_yaml(run_dir / "config_resolved.yaml", OmegaConf.to_container(dcfg, resolve=True))
     try:
-        run(cfg, run_dir)
+        run(cfg, run_dir, resolved_config=OmegaConf.to_container(dcfg, resolve=True))
     except TrialError as e:
         print(str(e), file=sys.stderr)
         if _is_multirun():
