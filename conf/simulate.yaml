@@ -74,10 +74,11 @@ sim:
     difficulty_tau_s: 0.5     # s, its correlation time
     difficulty_white_sd: 0.15 # log-normal sd of the per-frame difficulty fluctuation
     tau_s: 0.2                # s, correlation time of the 3D error (DESIGN 7: does not average out over frames)
-    depth_factor: 2.5         # depth (z) error / image-plane error (monocular depth is worse; DESIGN 7)
+    depth_factor: 2.0         # depth (z) error / image-plane error (monocular depth is worse; DESIGN 7); 2.5 -> 2.0: see segment_sd_m
     keypoint_sd_m: 0.0025     # m per image axis, correlated per-keypoint error (x depth_factor along z); with white_sd_m ~ the 0.7 cm Table I residual
     white_sd_m: 0.0015        # m per image axis, per-frame jitter
-    segment_sd_m: 0.010       # m per image axis, error shared by the keypoints of one segment (a limb pose error a fit turns into angle error)
+    segment_sd_m: 0.004       # m per image axis, error shared by the keypoints of one segment (a limb pose error a fit turns into angle error).
+                              # 0.010 left fit residuals of 3.0 cm / 7.5 px, 4x the paper's Table I (0.7 cm / 5.4 px); 0.004 gives 1.5 cm / 5.3 px (docs/decisions.md)
     body_sd_m: 0.01           # m per image axis, whole-skeleton translation error
     depth_scale_sd: 0.03      # relative sd of the per-trial scale about the camera centre ("a few per cent", DESIGN 7)
     depth_scale_wander: 0.01  # relative sd of its slow variation

@@ -1,5 +1,5 @@
 # Sensor weights switch on at full strength when the calibration starts.
 kind: constant
-start: 0.3                          # fraction of the fit (= optim.calib_start: sensors join here)
-end: 0.6                            # fraction of the fit at which the weights reach 1
+start: 0.5                          # fraction of the fit (= optim.calib_start: sensors join here)
+end: 0.75                           # fraction of the fit at which the weights reach 1
 terms: [imu_attitude, imu_gyro]     # the annealed terms (paper: "annealing the sensor losses")
