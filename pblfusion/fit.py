@@ -483,7 +483,7 @@ class Fitter:
             from tqdm import tqdm
 
             bar = tqdm(total=total, initial=self.step, desc=f"fit {self.trial.id}", unit="step",
-                       dynamic_ncols=True, mininterval=0.5)
+                       dynamic_ncols=True, mininterval=0.5, disable=None)  # None: off when not a TTY
         # Ctrl-C sets a flag that is honoured between steps, so the checkpoint is never of a half step
         stop = {"flag": False}
 
