@@ -13,6 +13,7 @@ defaults:
 trial:
   dir: null
   name: sample
+  root: null                  # with trial.name: the trial is root/name (sweep: trial.name=a,b,c)
 
 seed: 0                       # seeds the network init and the per-step random samples
 

@@ -16,8 +16,9 @@ from omegaconf import MISSING
 
 @dataclass
 class TrialConfig:
-    dir: Optional[str] = None      # trial directory; None = the bundled sample trial
+    dir: Optional[str] = None      # trial directory; None = root/name, or the bundled sample trial
     name: str = "sample"
+    root: Optional[str] = None     # directory of trials: the trial is root/name (sweeps over trial.name)
 
 
 @dataclass
@@ -66,8 +67,8 @@ class LossConfig:
 @dataclass
 class AnnealConfig:
     kind: str = "cosine"           # constant | linear | cosine | step
-    start: float = 0.3             # fraction of the fit
-    end: float = 0.6
+    start: float = 0.5             # fraction of the fit
+    end: float = 0.75
     terms: list = field(default_factory=lambda: ["imu_attitude", "imu_gyro"])
 
 
@@ -78,7 +79,7 @@ class OptimConfig:
     beta1: float = 0.9
     beta2: float = 0.8
     weight_decay: float = 1e-5
-    calib_start: float = 0.3       # fraction of the fit at which the sensor calibration starts
+    calib_start: float = 0.5       # fraction of the fit at which the sensor calibration starts
     calib_lr: float = 3e-3
     calib_init: str = "closed_form"  # closed_form | none
     offset_lr: float = 1e-3

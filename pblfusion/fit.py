@@ -620,7 +620,11 @@ def format_summary(trial: Trial, cfg: FitConfig, result: FitResult) -> str:
 # ---------------------------------------------------------------------------------------------------
 
 def _resolve_trial_dir(cfg: FitConfig) -> Path:
-    return Path(cfg.trial.dir).expanduser() if cfg.trial.dir else SAMPLE_TRIAL
+    if cfg.trial.dir:
+        return Path(cfg.trial.dir).expanduser()
+    if cfg.trial.root:
+        return Path(cfg.trial.root).expanduser() / cfg.trial.name
+    return SAMPLE_TRIAL
 
 
 def _is_multirun() -> bool:
