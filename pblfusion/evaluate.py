@@ -792,7 +792,7 @@ def agreement_md(t: pd.DataFrame, title: str, footnote: str = "") -> str:
                     p_cells.append(_fmt_p(p, int(r[f"{joint}.{metric}.n_pairs"])))
         rows.append(cells)
         if p_cells:
-            p_rows.append([r.population, f"{r[f'knee.mae_deg.vs']} vs {r.fit_type}", *p_cells])
+            p_rows.append([r.population, f"{r['knee.mae_deg.vs']} vs {r.fit_type}", *p_cells])
     md = head + _md_table(header, rows) + "\n"
     sig = (f"\n&#185; **Bold**: significantly different from the video fit of the same experiment, "
            f"p < {SIGNIFICANCE} (two-sided Wilcoxon signed-rank test, paired by trial).\n")

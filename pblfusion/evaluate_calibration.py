@@ -7,8 +7,6 @@ directly (the phone attitude fixes the global frame's heading, as in the simulat
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -43,4 +41,4 @@ def calibration_errors(trial: Trial, fitted: dict) -> dict:
     return out
 
 
-__all__ = ["calibration_errors", "math"]
+__all__ = ["calibration_errors"]

@@ -35,7 +35,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from . import export
 from .body import BodyModel
-from .body.names import COORDINATE_NAMES, SCALE_NAMES, SEGMENT_NAMES
+from .body.names import COORDINATE_NAMES, SCALE_NAMES
 from .config import FitConfig, register
 from .rotations import geodesic_angle
 from .losses import (attitude_residual_deg, huber, keypoint_residual_cm, reprojection_residual_px,
@@ -93,7 +93,7 @@ class Objective:
         """idx: stream -> sample indices; streams 'video', 'phone_gyro', 'phone_attitude',
         ('imu_attitude', k), ('imu_gyro', k). Returns stream -> dict of residual tensors (reporting
         units) and, for video, the confidence and validity of each residual."""
-        m, d, L = self.model, self.data, self.cfg.loss
+        m, d = self.model, self.data
         plain_t, plain_keys, rate_t, rate_keys = [], [], [], []
         imu_tp = {}
         for key, i in idx.items():

@@ -13,6 +13,7 @@ never from finite differences.
 
 from __future__ import annotations
 
+import abc
 import math
 
 import torch
@@ -77,7 +78,7 @@ class PoseHead(nn.Module):
         return q, qd, R_nc, R_nc @ skew(w_c)
 
 
-class Trajectory(nn.Module):
+class Trajectory(nn.Module, abc.ABC):
     """Base: subclasses implement :meth:`raw` (t (N,) seconds, phone clock -> (N, 43))."""
 
     def __init__(self, t0: float, t1: float, head: PoseHead):
@@ -85,8 +86,9 @@ class Trajectory(nn.Module):
         self.t0, self.t1 = float(t0), float(t1)
         self.head = head
 
-    def raw(self, t: Tensor) -> Tensor:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abc.abstractmethod
+    def raw(self, t: Tensor) -> Tensor:
+        """Raw outputs u (N, 43) at phone times t (N,)."""
 
     def forward(self, t: Tensor) -> tuple[Tensor, Tensor]:
         """t: (N,) -> q (N, 40), R_nc (N, 3, 3)."""

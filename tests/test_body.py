@@ -9,7 +9,7 @@ import torch
 
 from pblfusion.body import BodyModel
 from pblfusion.body.build_mjcf import MJCF_PATH, build_xml
-from pblfusion.body.names import COORDINATE_NAMES, KEYPOINT_NAMES, SCALE_NAMES, SEGMENT_NAMES
+from pblfusion.body.names import COORDINATE_NAMES, KEYPOINT_NAMES, SEGMENT_NAMES
 
 C = {n: i for i, n in enumerate(COORDINATE_NAMES)}
 KP = {n: i for i, n in enumerate(KEYPOINT_NAMES)}

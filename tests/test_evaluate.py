@@ -377,7 +377,7 @@ def test_missing_residuals_and_no_metrics(tmp_path):
 
 def test_find_run_dirs_and_duplicates(tmp_path):
     a = _good_run(tmp_path / "sweep" / "0")
-    b = _good_run(tmp_path / "sweep" / "1")
+    _good_run(tmp_path / "sweep" / "1")
     (a / "plots").mkdir()                                            # not searched inside a run dir
     _good_run(a / "nested")
     (tmp_path / "sweep" / "2" / ".hydra").mkdir(parents=True)        # unfinished job

@@ -4,7 +4,6 @@ run on this machine), then evaluate; a second run skips every finished job."""
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import pandas as pd
 

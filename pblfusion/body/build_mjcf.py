@@ -34,7 +34,7 @@ named ``<segment>__<coordinate>``), and every joint sits at its body's origin.
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
