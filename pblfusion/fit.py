@@ -44,7 +44,8 @@ from .metrics import HIP_KNEE_COORDINATES, compare_angles
 from .model import (FitData, FusionModel, camera_targets, median_heading, occlusion_window, pelvis_targets,
                     prepare_data, sensor_side)
 from .schedule import Anneal, exponential_lr
-from .sensors import estimate_clock_offset, predict_imu_gyro, predict_phone_gyro, solve_sensor_rotation
+from .sensors import (estimate_clock_offset, predict_imu_gyro, predict_phone_gyro, search_offset_by_orientation,
+                      solve_sensor_rotation)
 from .trial import Trial, TrialError, load_trial
 
 log = logging.getLogger("pblfusion.fit")
@@ -243,32 +244,51 @@ class Objective:
 
 @torch.no_grad()
 def initialise_calibration(model: FusionModel, data: FitData, rate_hz: float = 200.0) -> list[str]:
-    """Clock offsets by gyro-norm cross-correlation, then R_sb and heading by Procrustes.
+    """Clock offsets, then R_sb and home-frame heading, in closed form from the current (video-driven)
+    fit (DESIGN §6). Returns human-readable notes.
 
-    Uses the current (video-driven) fit as the model side. Returns human-readable notes.
+    Clock: where the IMUs of a clock have orientation streams, the lag is found by matching the whole
+    orientation sequences jointly with R_sb and heading (:func:`search_offset_by_orientation`), and the
+    gyro-norm cross-correlation (R_sb-independent) is reported beside it as a cross-check; without
+    orientation, the gyro-norm correlation alone sets the lag. Then R_sb and heading by Procrustes over
+    a fine heading grid at that lag.
     """
     cal = model.calib
     notes = []
     t_grid = torch.linspace(data.t0, data.t1, max(int((data.t1 - data.t0) * rate_hz), 10))
     segs = tuple(dict.fromkeys(model.imu_segments))
     q, qd, _, _ = model.trajectory.with_rates(t_grid)
-    _, w = model.body.segment_kinematics(q, segs, qd, model.scale())
+    R_seg, w = model.body.segment_kinematics(q, segs, qd, model.scale())
     wnorm = {s: w[:, i].norm(dim=-1).numpy() for i, s in enumerate(segs)}
+    R_of = {s: R_seg[:, i].double().numpy() for i, s in enumerate(segs)}
+    tg = t_grid.double().numpy()
     deltas = cal.delta().clone()
     for c, clock in enumerate(cal.clock_names):
-        curves = []
-        for k, imu in enumerate(data.imus):
-            if imu.clock == clock and imu.t_gyro is not None:
-                curves.append((imu.t_gyro.numpy().astype(np.float64), imu.w_s.norm(dim=-1).numpy(),
-                               t_grid.numpy().astype(np.float64), wnorm[imu.segment]))
-        if not curves:
-            notes.append(f"clock {clock!r}: no gyroscope, offset stays at its initial value")
-            continue
-        est = estimate_clock_offset(curves, float(cal.offset_initial[c]), float(cal.offset_bound[c]))
-        deltas[c] = est.delta_s
-        flag = "" if est.trustworthy else "  (WARNING: weak or bounded correlation peak; check the offset)"
-        notes.append(f"clock {clock!r}: offset {est.delta_s * 1e3:+.1f} ms from gyro-norm cross-correlation "
-                     f"(peak r = {est.peak_correlation:.2f}){flag}")
+        mine = [imu for imu in data.imus if imu.clock == clock]
+        init, bound = float(cal.offset_initial[c]), float(cal.offset_bound[c])
+        curves = [(imu.t_gyro.double().numpy(), imu.w_s.norm(dim=-1).numpy(), tg, wnorm[imu.segment])
+                  for imu in mine if imu.t_gyro is not None]
+        gyro = estimate_clock_offset(curves, init, bound) if curves else None
+        with_att = [imu for imu in mine if imu.t_att is not None]
+        if with_att:
+            best, _, score = search_offset_by_orientation(
+                [R_of[imu.segment] for imu in with_att], tg,
+                [(imu.t_att.double().numpy(), imu.R_nps.double().numpy()) for imu in with_att], init, bound)
+            deltas[c] = best
+            msg = (f"clock {clock!r}: offset {best * 1e3:+.0f} ms by orientation matching "
+                   f"(misfit {math.sqrt(score.min()):.1f} deg RMS)")
+            if gyro is not None:
+                agree = abs(gyro.delta_s - best) < 0.03
+                msg += (f"; gyro-norm correlation says {gyro.delta_s * 1e3:+.0f} ms (peak r = "
+                        f"{gyro.peak_correlation:.2f}, {'agrees' if agree else 'DISAGREES: check the offset'})")
+            notes.append(msg)
+        elif gyro is not None:
+            deltas[c] = gyro.delta_s
+            flag = "" if gyro.trustworthy else "  (WARNING: weak or bounded correlation peak; check the offset)"
+            notes.append(f"clock {clock!r}: offset {gyro.delta_s * 1e3:+.1f} ms from gyro-norm cross-correlation "
+                         f"(peak r = {gyro.peak_correlation:.2f}){flag}")
+        else:
+            notes.append(f"clock {clock!r}: no orientation or gyroscope, offset stays at its initial value")
     cal.set_initial(delta=deltas)
     R_sb = cal.R_sb().clone()
     heading = cal.heading.detach().clone()
@@ -684,10 +704,12 @@ def run(cfg: FitConfig, run_dir: str | os.PathLike, body: BodyModel | None = Non
     wall = time.perf_counter() - t_start
     result = write_outputs(fitter, wall)
     export.write_json(summ, summary_dict(trial, cfg, "ok", None, fitter.step, wall, fitter.occlusion))
-    print(format_summary(trial, cfg, result))
+    report = format_summary(trial, cfg, result)
     gt = ground_truth_report(trial, result)
     if gt:
-        print("against ground_truth/ (evaluation only; the fit never reads it):\n" + "\n".join(gt))
+        report += "\nagainst ground_truth/ (evaluation only; the fit never reads it):\n" + "\n".join(gt)
+    export.write_text(run_dir / "report.txt", report + "\n")
+    print(report)
     return result
 
 

@@ -148,6 +148,42 @@ def estimate_clock_offset(curves: list[tuple[np.ndarray, np.ndarray, np.ndarray,
     return OffsetEstimate(float(lags[i]), float(total[i]), i in (0, len(lags) - 1))
 
 
+def search_offset_by_orientation(R_grid: list[np.ndarray], t_grid: np.ndarray,
+                                 streams: list[tuple[np.ndarray, np.ndarray]], initial_s: float,
+                                 bound_s: float, step_s: float = 0.01, n_heading: int = 180,
+                                 max_samples: int = 200) -> tuple[float, np.ndarray, np.ndarray]:
+    """Clock offset by matching whole orientation sequences, jointly with R_sb and heading.
+
+    For every lag on a grid, each IMU's measured R_n's(t) is compared with the model's segment
+    orientation at t + lag through the best R_sb and heading (:func:`solve_sensor_rotation`, coarse
+    heading grid); the lag with the smallest mean squared attitude misfit over the IMUs wins. Unlike
+    the gyro norm, a 3-D orientation sequence within one stride is not self-similar, so this does not
+    lock onto the wrong peak of a periodic gait (a stiff prosthetic knee made |w| of thigh and shank
+    alike and the norm correlation pick the bound: 450 ms error, measured).
+
+    R_grid: per IMU (G, 3, 3) model orientations on the phone-clock grid t_grid (G,) (uniform);
+    streams: per IMU (t_imu (N,), R_n's (N, 3, 3)). Returns the best lag (s), the lags and the scores
+    (mean squared RMS angle, deg^2).
+    """
+    lags = np.arange(initial_s - bound_s, initial_s + bound_s + 0.5 * step_s, step_s)
+    dt = (t_grid[-1] - t_grid[0]) / (len(t_grid) - 1)
+    score = np.zeros(len(lags))
+    for R_mod, (t_imu, R_meas) in zip(R_grid, streams):
+        pick = np.linspace(0, len(t_imu) - 1, min(len(t_imu), max_samples)).astype(int)
+        t_imu, R_meas = t_imu[pick], R_meas[pick]
+        for i, lag in enumerate(lags):
+            tp = t_imu + lag
+            inside = (tp >= t_grid[0]) & (tp <= t_grid[-1])
+            if inside.sum() < 10:
+                score[i] += 1e6
+                continue
+            g = np.clip(np.round((tp[inside] - t_grid[0]) / dt).astype(int), 0, len(t_grid) - 1)
+            _, _, rms = solve_sensor_rotation(R_mod[g], R_meas[inside], n_heading=n_heading)
+            score[i] += rms * rms
+    score /= max(len(R_grid), 1)
+    return float(lags[int(np.argmin(score))]), lags, score
+
+
 def solve_sensor_rotation(R_nb: np.ndarray, R_nps: np.ndarray, n_heading: int = 720
                           ) -> tuple[np.ndarray, float, float]:
     """min over psi, R_sb of sum_t || R_nb(t) - Rz(psi) R_n's(t) R_sb ||_F^2.
