@@ -482,7 +482,11 @@ class Fitter:
                 base = cfg.optim.calib_lr if g["name"] == "calibration" else cfg.optim.offset_lr
                 g["lr"] = exponential_lr(self.step - self.calib_start_step, total - self.calib_start_step,
                                          base, base * 0.1)
-        terms = self.objective.terms(self.gen, cfg.fit.samples_per_stream)
+        try:
+            terms = self.objective.terms(self.gen, cfg.fit.samples_per_stream)
+        except ValueError as e:  # the body model refuses non-finite coordinates / parameters
+            raise FitError(f"non-finite model state at step {self.step} ({e}); stopped, the last good "
+                           f"checkpoint is kept") from e
         _check_finite(terms, self.step)
         w = _weights(cfg, self.step, total, self.objective.sensors_on)
         loss = sum(w[k] * v for k, v in terms.items())

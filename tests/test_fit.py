@@ -204,3 +204,21 @@ def test_cli_refuses_bad_trial_and_leaves_no_run_dir(tmp_path):
     assert p.returncode == 2
     assert "trial.yaml" in p.stderr and "camera" in p.stderr
     assert not rd.exists()
+
+
+def test_non_finite_loss_stops_with_term_and_step_and_keeps_checkpoint(tiny_trial, body, tmp_path):
+    cfg = make_cfg(*FAST, "fit.steps=30", "fit.checkpoint_every=10", f"trial.dir={tiny_trial}")
+    f = Fitter(load_trial(tiny_trial), cfg, tmp_path, body)
+    f.warmup()
+    for _ in range(10):
+        f.one_step()
+    f.save()
+    good = torch.load(tmp_path / "checkpoint.pt", weights_only=False)["step"]
+    f.data.kp3d[:, 5, 0] = float("inf")  # a corrupt detection reaching the loss
+    with pytest.raises(FitError, match=r"non-finite loss term 'keypoint'.*step 10"):
+        f.one_step()
+    with torch.no_grad():
+        f.model.marker_offsets[3, 0] = float("nan")  # a corrupt parameter
+    with pytest.raises(FitError, match=r"non-finite model state at step 10.*marker_offsets"):
+        f.one_step()
+    assert torch.load(tmp_path / "checkpoint.pt", weights_only=False)["step"] == good == 10
