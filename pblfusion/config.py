@@ -81,6 +81,7 @@ class OptimConfig:
     weight_decay: float = 1e-5
     calib_start: float = 0.5       # fraction of the fit at which the sensor calibration starts
     calib_lr: float = 3e-3
+    restart_lr: float = 0.0        # trajectory lr when the sensors join (0: no restart)
     calib_init: str = "closed_form"  # closed_form | none
     offset_lr: float = 1e-3
     offset_beta1: float = 0.85

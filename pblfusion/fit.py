@@ -42,7 +42,7 @@ from .losses import (attitude_residual_deg, huber, keypoint_residual_cm, reproje
                      vector_residual_deg_s, weighted_mean)
 from .metrics import HIP_KNEE_COORDINATES, compare_angles
 from .model import (FitData, FusionModel, camera_targets, median_heading, occlusion_window, pelvis_targets,
-                    prepare_data, sensor_side)
+                    prepare_data, segment_visibility, sensor_side)
 from .schedule import Anneal, exponential_lr
 from .sensors import (estimate_clock_offset, predict_imu_gyro, predict_phone_gyro, search_offset_by_orientation,
                       solve_sensor_rotation)
@@ -262,6 +262,10 @@ def initialise_calibration(model: FusionModel, data: FitData, rate_hz: float = 2
     wnorm = {s: w[:, i].norm(dim=-1).numpy() for i, s in enumerate(segs)}
     R_of = {s: R_seg[:, i].double().numpy() for i, s in enumerate(segs)}
     tg = t_grid.double().numpy()
+    # where the video pins each IMU segment (not occluded, detected): only there is the fit a reference
+    tv = data.t_video.double().numpy()
+    vis_frames = {s: segment_visibility(data, s).numpy() for s in segs}
+    vis_grid = {s: np.interp(tg, tv, vis_frames[s].astype(float)) >= 0.5 for s in segs}
     deltas = cal.delta().clone()
     for c, clock in enumerate(cal.clock_names):
         mine = [imu for imu in data.imus if imu.clock == clock]
@@ -273,7 +277,8 @@ def initialise_calibration(model: FusionModel, data: FitData, rate_hz: float = 2
         if with_att:
             best, _, score = search_offset_by_orientation(
                 [R_of[imu.segment] for imu in with_att], tg,
-                [(imu.t_att.double().numpy(), imu.R_nps.double().numpy()) for imu in with_att], init, bound)
+                [(imu.t_att.double().numpy(), imu.R_nps.double().numpy()) for imu in with_att], init, bound,
+                visible=[vis_grid[imu.segment] for imu in with_att])
             deltas[c] = best
             msg = (f"clock {clock!r}: offset {best * 1e3:+.0f} ms by orientation matching "
                    f"(misfit {math.sqrt(score.min()):.1f} deg RMS)")
@@ -297,8 +302,10 @@ def initialise_calibration(model: FusionModel, data: FitData, rate_hz: float = 2
             continue
         tp = model.imu_times(k, imu.t_att)
         inside = (tp >= data.t0) & (tp <= data.t1)
+        inside &= torch.tensor(np.interp(tp.double().numpy(), tg, vis_grid[imu.segment].astype(float)) >= 0.5)
         if int(inside.sum()) < 10:
-            notes.append(f"IMU {imu.name}: too few orientation samples inside the video to initialise R_sb")
+            notes.append(f"IMU {imu.name}: too few orientation samples where the video shows the segment "
+                         f"to initialise R_sb")
             continue
         sel = torch.nonzero(inside).flatten()
         sel = sel[torch.linspace(0, len(sel) - 1, min(len(sel), 400)).long()]
@@ -307,7 +314,8 @@ def initialise_calibration(model: FusionModel, data: FitData, rate_hz: float = 2
         R_sb[k] = torch.tensor(Rs, dtype=R_sb.dtype)
         heading[k] = psi
         notes.append(f"IMU {imu.name}: R_sb and heading {math.degrees(psi):+.1f} deg by Procrustes "
-                     f"(RMS {rms:.1f} deg against the video fit)")
+                     f"(RMS {rms:.1f} deg against the video fit, {int(inside.sum())} samples where the video "
+                     f"shows the segment)")
     cal.set_initial(R_sb=R_sb, heading=heading)
     return notes
 
@@ -478,6 +486,12 @@ class Fitter:
         for g in self.optim.param_groups:
             if g["name"] == "trajectory":
                 g["lr"] = exponential_lr(self.step, total, cfg.optim.lr0, cfg.optim.lr1)
+                if self.calib_initialised and cfg.optim.restart_lr > 0:
+                    # warm restart when the sensors join: where the video said little (occlusion) the
+                    # trajectory must move far to meet the IMUs, which a decayed rate cannot do
+                    g["lr"] = max(g["lr"], exponential_lr(self.step - self.calib_start_step,
+                                                          total - self.calib_start_step,
+                                                          cfg.optim.restart_lr, cfg.optim.lr1))
             elif self.calib_initialised:
                 base = cfg.optim.calib_lr if g["name"] == "calibration" else cfg.optim.offset_lr
                 g["lr"] = exponential_lr(self.step - self.calib_start_step, total - self.calib_start_step,

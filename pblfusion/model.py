@@ -119,6 +119,21 @@ def prepare_data(trial: Trial, use_imus: bool, occlusion: tuple[float, float] | 
     return data
 
 
+def segment_visibility(data: FitData, segment: str, min_fraction: float = 0.5) -> Tensor:
+    """(F,) bool: video frames in which the keypoints that pin ``segment``'s orientation — those on the
+    segment and on its child segments (the knee's keypoints for the femur, the ankle's for the tibia) —
+    are mostly detected (confidence > 0, which also excludes occlusion). Frames where no such keypoint
+    exists in the trial count as visible."""
+    from .body.build_mjcf import joints
+
+    kids = {j.child for j in joints() if j.parent == segment}
+    names = [KEYPOINT_NAMES[i] for i in data.kp_index.tolist()]
+    cols = [c for c, n in enumerate(names) if KEYPOINT_SEGMENT[n] == segment or KEYPOINT_SEGMENT[n] in kids]
+    if not cols:
+        return torch.ones(len(data.t_video), dtype=torch.bool)
+    return (data.conf[:, cols] > 0).float().mean(-1) >= min_fraction
+
+
 def _mean_rotation(R: Tensor) -> Tensor:
     """Chordal L2 mean of rotations (N, 3, 3): projection of the arithmetic mean onto SO(3)."""
     U, _, Vt = torch.linalg.svd(R.double().mean(0))

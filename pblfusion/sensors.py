@@ -151,7 +151,8 @@ def estimate_clock_offset(curves: list[tuple[np.ndarray, np.ndarray, np.ndarray,
 def search_offset_by_orientation(R_grid: list[np.ndarray], t_grid: np.ndarray,
                                  streams: list[tuple[np.ndarray, np.ndarray]], initial_s: float,
                                  bound_s: float, step_s: float = 0.01, n_heading: int = 180,
-                                 max_samples: int = 200) -> tuple[float, np.ndarray, np.ndarray]:
+                                 max_samples: int = 200, visible: list[np.ndarray] | None = None
+                                 ) -> tuple[float, np.ndarray, np.ndarray]:
     """Clock offset by matching whole orientation sequences, jointly with R_sb and heading.
 
     For every lag on a grid, each IMU's measured R_n's(t) is compared with the model's segment
@@ -162,23 +163,27 @@ def search_offset_by_orientation(R_grid: list[np.ndarray], t_grid: np.ndarray,
     alike and the norm correlation pick the bound: 450 ms error, measured).
 
     R_grid: per IMU (G, 3, 3) model orientations on the phone-clock grid t_grid (G,) (uniform);
-    streams: per IMU (t_imu (N,), R_n's (N, 3, 3)). Returns the best lag (s), the lags and the scores
-    (mean squared RMS angle, deg^2).
+    streams: per IMU (t_imu (N,), R_n's (N, 3, 3)); visible: per IMU (G,) bool on t_grid, where the
+    video actually constrains the segment (occluded or undetected frames carry no information about
+    it and are left out). Returns the best lag (s), the lags and the scores (mean squared RMS angle,
+    deg^2).
     """
     lags = np.arange(initial_s - bound_s, initial_s + bound_s + 0.5 * step_s, step_s)
     dt = (t_grid[-1] - t_grid[0]) / (len(t_grid) - 1)
     score = np.zeros(len(lags))
-    for R_mod, (t_imu, R_meas) in zip(R_grid, streams):
+    for m, (R_mod, (t_imu, R_meas)) in enumerate(zip(R_grid, streams)):
         pick = np.linspace(0, len(t_imu) - 1, min(len(t_imu), max_samples)).astype(int)
         t_imu, R_meas = t_imu[pick], R_meas[pick]
         for i, lag in enumerate(lags):
             tp = t_imu + lag
             inside = (tp >= t_grid[0]) & (tp <= t_grid[-1])
+            g = np.clip(np.round((tp - t_grid[0]) / dt).astype(int), 0, len(t_grid) - 1)
+            if visible is not None:
+                inside &= visible[m][g]
             if inside.sum() < 10:
                 score[i] += 1e6
                 continue
-            g = np.clip(np.round((tp[inside] - t_grid[0]) / dt).astype(int), 0, len(t_grid) - 1)
-            _, _, rms = solve_sensor_rotation(R_mod[g], R_meas[inside], n_heading=n_heading)
+            _, _, rms = solve_sensor_rotation(R_mod[g[inside]], R_meas[inside], n_heading=n_heading)
             score[i] += rms * rms
     score /= max(len(R_grid), 1)
     return float(lags[int(np.argmin(score))]), lags, score

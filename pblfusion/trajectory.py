@@ -37,14 +37,15 @@ class PoseHead(nn.Module):
         found a rotation vector more stable than a quaternion).
     """
 
-    def __init__(self, ranges: Tensor, q_init: Tensor, R_nc0: Tensor, range_margin: float = 0.02):
+    def __init__(self, ranges: Tensor, q_init: Tensor, R_nc0: Tensor, range_margin: float = 0.2):
         super().__init__()
         lo, hi = ranges[:, 0].float(), ranges[:, 1].float()
         # free (unbounded) outputs: the translations and the heading (a walker may face any direction
         # of the arbitrary global frame; OpenSim's +-90 deg pelvis_rotation range is a model artefact)
         is_t = torch.tensor([n in TRANSLATION_COORDINATES + FREE_ROTATIONS for n in COORDINATE_NAMES])
         c, h = 0.5 * (lo + hi), 0.5 * (hi - lo)
-        # start strictly inside the range: tanh^-1 of a bound is infinite
+        # start well inside the range: tanh^-1 of a bound is infinite, and near it tanh saturates (at
+        # 2 % from the bound the knee started at tanh' = 0.04 and could not leave 0 deg; decisions.md)
         frac = ((q_init.float() - c) / h).clamp(-1 + range_margin, 1 - range_margin)
         self.register_buffer("is_translation", is_t)
         self.register_buffer("centre", torch.where(is_t, q_init.float(), c))

@@ -40,8 +40,14 @@ def test_rates_equal_jvp_and_finite_differences(head, kind):
 def test_head_starts_at_initial_pose_and_respects_ranges(head, body):
     u = torch.zeros(3, N_RAW)
     q, R = head(u)
-    assert torch.allclose(q[0, [i for i in range(40) if i not in (9, 16)]],
-                          body.neutral_pose()[[i for i in range(40) if i not in (9, 16)]], atol=0.05)
+    q0 = body.neutral_pose()
+    lo, hi = body.coordinate_ranges[:, 0].float(), body.coordinate_ranges[:, 1].float()
+    c, h = (lo + hi) / 2, (hi - lo) / 2
+    inner = ((q0 - c).abs() <= 0.8 * h) | head.is_translation
+    # u = 0 is the initial pose wherever it lies in the inner 80 % of the range; elsewhere 20 % inside
+    # the nearest bound (a saturated tanh would have no gradient)
+    assert torch.allclose(q[0, inner], q0[inner], atol=1e-5)
+    assert torch.allclose(((q[0, ~inner] - c[~inner]) / h[~inner]).abs(), torch.tensor(0.8), atol=1e-5)
     q, _ = head(1e3 * torch.randn(200, N_RAW))
     lo, hi = body.coordinate_ranges[:, 0].float(), body.coordinate_ranges[:, 1].float()
     bounded = ~head.is_translation
