@@ -218,8 +218,26 @@ class Camera:
                 "cx": self.cx, "cy": self.cy, "distortion": [float(v) for v in self.distortion]}
 
 
+class _TimeSpan:
+    """First and last timestamp and duration of anything with a ``time`` (N,) array, seconds."""
+
+    time: np.ndarray
+
+    @property
+    def t0(self) -> float:
+        return float(self.time[0])
+
+    @property
+    def t1(self) -> float:
+        return float(self.time[-1])
+
+    @property
+    def duration(self) -> float:
+        return self.t1 - self.t0
+
+
 @dataclass(frozen=True, eq=False)
-class VideoKeypoints:
+class VideoKeypoints(_TimeSpan):
     """Per-frame keypoints from the video (phone clock).
 
     time: (F,) float64 seconds, phone clock, strictly increasing.
@@ -267,18 +285,6 @@ class VideoKeypoints:
         return len(self.names)
 
     @property
-    def t0(self) -> float:
-        return float(self.time[0])
-
-    @property
-    def t1(self) -> float:
-        return float(self.time[-1])
-
-    @property
-    def duration(self) -> float:
-        return self.t1 - self.t0
-
-    @property
     def detected(self) -> np.ndarray:
         """(F, K) bool: confidence > 0 and both 3D and 2D keypoints finite."""
         return ((self.confidence > 0) & np.isfinite(self.keypoints_3d).all(-1)
@@ -289,7 +295,7 @@ _KEYPOINT_INDEX = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
 
 
 @dataclass(frozen=True, eq=False)
-class Stream:
+class Stream(_TimeSpan):
     """A CSV time series on one clock.
 
     time: (N,) float64 seconds on ``clock``, strictly increasing.
@@ -328,18 +334,6 @@ class Stream:
     def column(self, name: str) -> np.ndarray:
         """(N,) values of one column."""
         return self.values[:, self.columns.index(name)]
-
-    @property
-    def t0(self) -> float:
-        return float(self.time[0])
-
-    @property
-    def t1(self) -> float:
-        return float(self.time[-1])
-
-    @property
-    def duration(self) -> float:
-        return self.t1 - self.t0
 
     @property
     def complete(self) -> np.ndarray:
