@@ -44,7 +44,7 @@ from .metrics import HIP_KNEE_COORDINATES, compare_angles
 from .model import (FitData, FusionModel, camera_targets, median_heading, occlusion_window, pelvis_targets,
                     prepare_data, segment_visibility, sensor_side)
 from .schedule import Anneal, exponential_lr
-from .sensors import (estimate_clock_offset, predict_imu_gyro, predict_phone_gyro, search_offset_by_orientation,
+from .sensors import (estimate_clock_offset, predict_phone_gyro, search_offset_by_orientation,
                       solve_sensor_rotation)
 from .trial import Trial, TrialError, load_trial
 
@@ -86,9 +86,6 @@ class Objective:
     def __init__(self, model: FusionModel, data: FitData, cfg: FitConfig):
         self.model, self.data, self.cfg = model, data, cfg
         self.sensors_on = False
-        segs = list(dict.fromkeys(model.imu_segments))
-        self.segs = tuple(segs)
-        self.seg_of_imu = torch.tensor([segs.index(s) for s in model.imu_segments], dtype=torch.long)
 
     def evaluate(self, idx: dict) -> dict:
         """idx: stream -> sample indices; streams 'video', 'phone_gyro', 'phone_attitude',
@@ -133,13 +130,12 @@ class Objective:
                     out[key] = {"r": attitude_residual_deg(R, d.R_nc_meas[i])}
             if att_rows:
                 q_att = torch.cat([q for _, q, _ in att_rows])
-                R_seg, _ = m.body.segment_kinematics(q_att, self.segs, None, m.scale())
-                rows = torch.cat([self.seg_of_imu[key[1]].expand(len(q)) for key, q, _ in att_rows])
-                R_nb_all = R_seg[torch.arange(len(rows)), rows].split([len(q) for _, q, _ in att_rows])
-                R_sb = m.calib.R_sb()
+                rows = torch.cat([torch.full((len(q),), key[1], dtype=torch.long) for key, q, _ in att_rows])
+                R_nb_all = m.imu_orientations_from_q(q_att, rows).split([len(q) for _, q, _ in att_rows])
                 for (key, _, _), R_nb in zip(att_rows, R_nb_all):
                     k, tp = key[1], imu_tp[key]
-                    meas = m.calib.R_nn_prime(k, tp.clamp(d.t0, d.t1)) @ d.imus[k].R_nps[idx[key]] @ R_sb[k]
+                    meas = m.imu_attitude_from_sensor(torch.full((len(tp),), k, dtype=torch.long),
+                                                      tp.clamp(d.t0, d.t1), d.imus[k].R_nps[idx[key]])
                     out[key] = {"r": attitude_residual_deg(R_nb, meas), "inside": (tp >= d.t0) & (tp <= d.t1)}
         if rate_t:
             sizes = [len(x) for x in rate_t]
@@ -153,14 +149,11 @@ class Objective:
             if gyro_rows:
                 q_g = torch.cat([p[1] for p in gyro_rows])
                 qd_g = torch.cat([p[2] for p in gyro_rows])
-                _, w_seg = m.body.segment_kinematics(q_g, self.segs, qd_g, m.scale())
-                rows = torch.cat([self.seg_of_imu[p[0][1]].expand(len(p[1])) for p in gyro_rows])
-                w_all = w_seg[torch.arange(len(rows)), rows].split([len(p[1]) for p in gyro_rows])
-                R_sb = m.calib.R_sb()
-                for p, w_b in zip(gyro_rows, w_all):
+                rows = torch.cat([torch.full((len(p[1]),), p[0][1], dtype=torch.long) for p in gyro_rows])
+                w_all = m.imu_gyros_from_q(q_g, qd_g, rows).split([len(p[1]) for p in gyro_rows])
+                for p, w_hat in zip(gyro_rows, w_all):
                     key = p[0]
                     k, tp = key[1], imu_tp[key]
-                    w_hat = predict_imu_gyro(w_b, R_sb[k])
                     out[key] = {"r": vector_residual_deg_s(w_hat, d.imus[k].w_s[idx[key]]),
                                 "inside": (tp >= d.t0) & (tp <= d.t1)}
         return out

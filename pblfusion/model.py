@@ -16,7 +16,7 @@ from torch import Tensor, nn
 
 from .body import BodyModel
 from .body.names import COORDINATE_NAMES, KEYPOINT_NAMES, KEYPOINT_SEGMENT
-from .rotations import matrix_to_quat, quat_to_matrix
+from .rotations import quat_to_matrix
 from .sensors import ImuCalibration, predict_imu_gyro, predict_phone_gyro
 from .trajectory import PoseHead, Trajectory, build_trajectory
 from .trial import Trial
@@ -160,7 +160,7 @@ def initial_pose(body: BodyModel, data: FitData, R_nc0: Tensor, default_depth_m:
 
     The pelvis origin is placed at the median detected pelvis keypoint ('pelv', else the mean of the
     detected keypoints), rotated into {n} by R_nc0; without any detection, ``default_depth_m`` in
-    front of the camera (the lab's initialisation: 1.5 m). The body faces the camera.
+    front of the camera (the lab's initialisation: 1.5 m). The heading comes from the detected hips.
     """
     q = body.neutral_pose(torch.float32).clone()
     names = [KEYPOINT_NAMES[i] for i in data.kp_index.tolist()]
@@ -279,32 +279,37 @@ class FusionModel(nn.Module):
         """IMU clock -> phone clock: t_phone = t_imu + delta."""
         return t_imu + self.calib.delta()[self.calib.clock_of[m]]
 
+    # IMU predictions from already evaluated coordinates, for any mix of IMUs (one row each): the fit
+    # evaluates the trajectory once for all streams and calls these; the per-IMU helpers below too.
+    def imu_orientations_from_q(self, q: Tensor, imu: Tensor) -> Tensor:
+        """Model R_nb (N, 3, 3) of each row's IMU segment. q: (N, 40); imu: (N,) long IMU index."""
+        segs = tuple(dict.fromkeys(self.imu_segments))
+        R, _ = self.body.segment_kinematics(q, segs, None, self.scale())
+        col = torch.tensor([segs.index(s) for s in self.imu_segments])[imu]
+        return R[torch.arange(len(imu)), col]
+
+    def imu_gyros_from_q(self, q: Tensor, qd: Tensor, imu: Tensor) -> Tensor:
+        """Predicted gyro w_s = R_sb w_b (N, 3) rad/s of each row's IMU (paper eq. 6)."""
+        segs = tuple(dict.fromkeys(self.imu_segments))
+        _, w = self.body.segment_kinematics(q, segs, qd, self.scale())
+        col = torch.tensor([segs.index(s) for s in self.imu_segments])[imu]
+        return predict_imu_gyro(w[torch.arange(len(imu)), col], self.calib.R_sb()[imu])
+
+    def imu_attitude_from_sensor(self, imu: Tensor, t_phone: Tensor, R_nps: Tensor) -> Tensor:
+        """The sensor's reading mapped onto its segment in {n}: R_nn'(t) R_n's R_sb (paper eq. 4)."""
+        return self.calib.R_nn_prime(imu, t_phone) @ R_nps @ self.calib.R_sb()[imu]
+
     def segment_orientation(self, m: int, t_phone: Tensor) -> Tensor:
+        """Model R_nb (N, 3, 3) of IMU m's segment at phone times."""
         q, _ = self.trajectory(t_phone)
-        R, _ = self.body.segment_kinematics(q, (self.imu_segments[m],), None, self.scale())
-        return R[:, 0]
-
-    def segment_rates(self, m: int, t_phone: Tensor) -> tuple[Tensor, Tensor]:
-        q, qd, _, _ = self.trajectory.with_rates(t_phone)
-        R, w = self.body.segment_kinematics(q, (self.imu_segments[m],), qd, self.scale())
-        return R[:, 0], w[:, 0]
-
-    def imu_attitude_pair(self, m: int, t_phone: Tensor, R_nps: Tensor) -> tuple[Tensor, Tensor]:
-        """(model R_nb, sensor-derived R_nn' R_n's R_sb), both (N, 3, 3)."""
-        R_nb = self.segment_orientation(m, t_phone)
-        meas = self.calib.R_nn_prime(m, t_phone) @ R_nps @ self.calib.R_sb()[m]
-        return R_nb, meas
+        return self.imu_orientations_from_q(q, torch.full((len(t_phone),), m, dtype=torch.long))
 
     def imu_gyro(self, m: int, t_phone: Tensor) -> Tensor:
-        """Predicted w_s (N, 3) rad/s."""
-        _, w_b = self.segment_rates(m, t_phone)
-        return predict_imu_gyro(w_b, self.calib.R_sb()[m])
+        """Predicted w_s (N, 3) rad/s of IMU m at phone times."""
+        q, qd, _, _ = self.trajectory.with_rates(t_phone)
+        return self.imu_gyros_from_q(q, qd, torch.full((len(t_phone),), m, dtype=torch.long))
 
     @torch.no_grad()
     def coordinates(self, t: Tensor, chunk: int = 4096) -> Tensor:
         """q (N, 40) at phone times t (no grad)."""
         return torch.cat([self.trajectory(t[i:i + chunk])[0] for i in range(0, len(t), chunk)])
-
-    @torch.no_grad()
-    def camera_orientations(self, t: Tensor) -> Tensor:
-        return matrix_to_quat(torch.cat([self.trajectory(t[i:i + 4096])[1] for i in range(0, len(t), 4096)]))

@@ -57,15 +57,17 @@ class ImuCalibration(nn.Module):
         """(C,) clock offsets, seconds (t_phone = t_imu + delta)."""
         return self.offset_initial + self.offset_bound * torch.tanh(self.offset_z)
 
-    def psi(self, m: int, t: Tensor) -> Tensor:
-        """Heading of IMU m's home frame at phone times t (N,), radians (linear between knots)."""
+    def psi(self, m: int | Tensor, t: Tensor) -> Tensor:
+        """Heading of IMU m's home frame at phone times t (N,), radians (linear between knots).
+        m: one IMU index, or (N,) long, one per time."""
         k = self.knot_times
         h = self.heading[m]
+        h0, h1, h2 = h[..., 0], h[..., 1], h[..., 2]
         u1 = ((t - k[0]) / (k[1] - k[0])).clamp(0, 1)
         u2 = ((t - k[1]) / (k[2] - k[1])).clamp(0, 1)
-        return torch.where(t < k[1], h[0] + u1 * (h[1] - h[0]), h[1] + u2 * (h[2] - h[1]))
+        return torch.where(t < k[1], h0 + u1 * (h1 - h0), h1 + u2 * (h2 - h1))
 
-    def R_nn_prime(self, m: int, t: Tensor) -> Tensor:
+    def R_nn_prime(self, m: int | Tensor, t: Tensor) -> Tensor:
         return rot_z(self.psi(m, t))
 
     @torch.no_grad()
