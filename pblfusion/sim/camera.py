@@ -17,13 +17,13 @@ nominal ``R_dc = diag(1, -1, -1)`` (180 deg about x), plus an optional small unk
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 
 import cv2
 import numpy as np
 from scipy.interpolate import make_lsq_spline
 from scipy.spatial.transform import Rotation
 
+from ..trial import Camera
 from .signals import Array, Multisine, chain_rotation, expmap
 
 #: Level camera looking along {n} x: columns are the camera axes in {n} (x_c = -y_n, y_c = -z_n, z_c = x_n).
@@ -32,19 +32,8 @@ R0_NC = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 R_DC_PORTRAIT = np.diag([1.0, -1.0, -1.0])
 
 
-@dataclass
-class Intrinsics:
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
-
-    @property
-    def K(self) -> Array:
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+#: The simulator's intrinsics are the trial format's own camera model (one class: pblfusion.trial.Camera).
+Intrinsics = Camera
 
 
 def project(p_c: Array, intr: Intrinsics) -> Array:
