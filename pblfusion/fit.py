@@ -23,6 +23,7 @@ import os
 import shutil
 import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -521,7 +522,7 @@ class Fitter:
         def on_sigint(signum, frame):
             stop["flag"] = True
 
-        main_thread = __import__("threading").current_thread() is __import__("threading").main_thread()
+        main_thread = threading.current_thread() is threading.main_thread()
         old = signal.signal(signal.SIGINT, on_sigint) if main_thread else None
         try:
             while self.step < total:

@@ -60,21 +60,17 @@ class Tree:
 
     chain_len: tuple[int, ...]   # n_k: number of segments (a chain-order prefix) with a dof at step k
     levels: tuple[tuple[int, int], ...]  # depth-order [start, stop) per tree level
-    dof: Tensor            # (S, L) long, column of q for chain slot (segment, k); chain order
-    is_hinge: Tensor       # (S, L) bool
     A: Tensor              # (S, L, 3, 3) fixed rotation of the dof body in its parent
     B: Tensor              # (S, L, 3, 3) A K (zero for slides)
     C: Tensor              # (S, L, 3, 3) A K^2 (zero for slides)
     axis_slide: Tensor     # (S, L, 3) A a for slides (the axis in the dof body's parent frame), else 0
     axis_hinge: Tensor     # (S, L, 3) A a for hinges, else 0
     slot_dof: Tensor       # (D,) long: q column of every chain slot, step-major (k, then segment)
-    slot_pos_segment: Tensor  # (D,) long: pos_segment in the same slot order
+    slot_pos_segment: Tensor  # (D,) long: public index of the segment whose scale scales each slot's pos
     pos: Tensor            # (S, L, 3) dof body origin in its parent, unscaled
-    pos_segment: Tensor    # (S, L) long, public index of the segment whose scale scales pos
     chain_to_depth: Tensor  # (S,) long: depth-order position i holds chain-order segment chain_to_depth[i]
     parent_in_level: Tensor  # (S,) long, depth order: parent's index inside the previous level
     depth_to_public: Tensor  # (S,) long: public segment j is depth-order segment depth_to_public[j]
-    public_to_chain: Tensor  # (S,) long: chain-order position i is public segment public_to_chain[i]
     site_segment: Tensor   # (K,) long, public index
     site_pos: Tensor       # (K, 3) unscaled site offsets in the segment frame
     scale_group: Tensor    # (S,) long, public order: scale parameter besides 'overall' (G = none)

@@ -182,20 +182,19 @@ def _tree_from_chain(chain, mj, segments: tuple[str, ...] | None = None) -> tupl
     tree = kernel.Tree(
         chain_len=chain_len,
         levels=tuple(levels),
-        dof=dof, is_hinge=hinge, A=A,
+        A=A,
         B=torch.where(h, A @ K, torch.zeros_like(A)),
         C=torch.where(h, A @ K @ K, torch.zeros_like(A)),
         axis_slide=torch.where(hinge[..., None], 0.0, (A @ axes[..., None])[..., 0]),
         axis_hinge=torch.where(hinge[..., None], (A @ axes[..., None])[..., 0], 0.0),
         slot_dof=torch.cat([dof[:n, k] for k, n in enumerate(chain_len)]),
         slot_pos_segment=torch.cat([pos_segment[:n, k] for k, n in enumerate(chain_len)]),
-        pos=pos, pos_segment=pos_segment,
+        pos=pos,
         chain_to_depth=torch.tensor([chain_order.index(n) for n in depth_order]),
         parent_in_level=torch.tensor(
             [0 if depth[n] == 0 else depth_order.index(parent_seg[n]) - levels[depth[n] - 1][0]
              for n in depth_order]),
         depth_to_public=torch.tensor([depth_order.index(n) for n in keep]),
-        public_to_chain=torch.tensor([pub[n] for n in chain_order]),
         site_segment=torch.tensor([pub[segment_of(sites[k][0])] for k in site_names], dtype=torch.long),
         site_pos=(torch.stack([sites[k][1] for k in site_names]) if site_names
                   else torch.zeros(0, 3, dtype=torch.float64)),
