@@ -372,11 +372,6 @@ class Fitter:
         self.body = body or BodyModel.load()
         self.model = FusionModel(self.body, self.data, OmegaConf.to_container(cfg.trajectory)
                                  if isinstance(cfg.trajectory, DictConfig) else dict(vars(cfg.trajectory)))
-        if self.model.calib is not None:
-            for c, clock in enumerate(self.model.calib.clock_names):
-                off = trial.offset(clock)
-                self.model.calib.offset_initial[c] = off.initial_s
-                self.model.calib.offset_bound[c] = max(off.bound_s, 1e-3)
         self.objective = Objective(self.model, self.data, cfg)
         self.optim = torch.optim.Adam(_param_groups(self.model, cfg))
         self.gen = torch.Generator().manual_seed(cfg.seed)

@@ -53,6 +53,7 @@ class FitData:
     R_nc_meas: Tensor | None = None  # (N, 3, 3) phone attitude as camera orientation R_nd R_dc
     imus: list[ImuData] = field(default_factory=list)
     occlusion_window: tuple[float, float] | None = None
+    clock_offsets: dict = field(default_factory=dict)  # clock -> (initial_s, bound_s) from trial.yaml
 
     @property
     def knot_times(self) -> tuple[float, float, float]:
@@ -116,6 +117,9 @@ def prepare_data(trial: Trial, use_imus: bool, occlusion: tuple[float, float] | 
                 d.w_s = torch.tensor(imu.gyro.values[ok], dtype=f32)
             if d.t_att is not None or d.t_gyro is not None:
                 data.imus.append(d)
+        for clock in dict.fromkeys(d.clock for d in data.imus):
+            off = trial.offset(clock)
+            data.clock_offsets[clock] = (float(off.initial_s), max(float(off.bound_s), 1e-3))
     return data
 
 
@@ -255,7 +259,8 @@ class FusionModel(nn.Module):
         clocks = list(dict.fromkeys(d.clock for d in data.imus))
         self.calib = ImuCalibration([d.name for d in data.imus], list(self.imu_segments),
                                     [d.clock for d in data.imus], clocks,
-                                    [0.0] * len(clocks), [0.5] * len(clocks), data.knot_times) \
+                                    [data.clock_offsets[c][0] for c in clocks],
+                                    [data.clock_offsets[c][1] for c in clocks], data.knot_times) \
             if data.imus else None
 
     def scale(self) -> Tensor:
