@@ -190,7 +190,17 @@ class FourierMLP(Trajectory):
 
 
 class SplineTrajectory(Trajectory):
-    """Uniform cubic B-spline of the 43 raw outputs with knots every ``knot_dt_s`` seconds."""
+    """Uniform cubic B-spline of the 43 raw outputs with knots every ``knot_dt_s`` seconds, plus one
+    constant ``offset`` per output.
+
+    The offset is redundant (B-spline bases sum to one, so adding ``b`` to every control point is the
+    same curve) but not for Adam: a constant shift of a coordinate over the whole trial (e.g. pelvis tilt
+    traded against hip flexion, a valley the keypoints barely see) moves every control point by the same
+    amount, which Adam's per-parameter steps make slow; the offset moves it in one parameter at the full
+    step size. Measured (docs/decisions.md S1): on a noise-free 3 s trial the constant pelvis-tilt /
+    hip-flexion error that a 600-step fit froze into the thigh's R_sb is gone. Like the MLP's output
+    bias (nn.Linear), which the paper's trajectory has.
+    """
 
     def __init__(self, t0: float, t1: float, head: PoseHead, knot_dt_s: float = 0.05):
         super().__init__(t0, t1, head)
@@ -198,6 +208,7 @@ class SplineTrajectory(Trajectory):
         self.n_seg = max(int(math.ceil(T / knot_dt_s)), 1)
         self.dt = T / self.n_seg
         self.ctrl = nn.Parameter(torch.zeros(self.n_seg + 3, N_RAW))
+        self.offset = nn.Parameter(torch.zeros(N_RAW))
 
     def raw(self, t: Tensor) -> Tensor:
         x = ((t - self.t0) / self.dt).clamp(0.0, self.n_seg - 1e-6)
@@ -213,7 +224,7 @@ class SplineTrajectory(Trajectory):
     def _blend(self, i: Tensor, w: tuple[Tensor, ...]) -> Tensor:
         # one gather of the 4 control points of every sample (index_select: fast backward)
         P = torch.index_select(self.ctrl, 0, (i[:, None] + torch.arange(4)).reshape(-1)).view(-1, 4, N_RAW)
-        return (torch.cat(w, dim=-1)[:, None, :] @ P)[:, 0]   # (N, 1, 4) @ (N, 4, 43)
+        return (torch.cat(w, dim=-1)[:, None, :] @ P)[:, 0] + self.offset   # (N, 1, 4) @ (N, 4, 43)
 
     def raw_with_rate(self, t: Tensor) -> tuple[Tensor, Tensor]:
         """u and du/dt in closed form (the B-spline's derivative basis): equal to torch.func.jvp of
@@ -228,7 +239,7 @@ class SplineTrajectory(Trajectory):
         # both bases in one (N, 2, 4) @ (N, 4, 43) product
         W = torch.stack([torch.cat(w, dim=-1), torch.cat(dw, dim=-1) / self.dt], dim=1)
         u, du = (W @ P).unbind(1)
-        return u, du
+        return u + self.offset, du
 
 
 def build_trajectory(kind: str, t0: float, t1: float, head: PoseHead, **kw) -> Trajectory:

@@ -6,11 +6,15 @@ R_sb, home-frame heading and clock offset remain). Errors are read as pblfusion/
 computes them (the fit's calibration_errors.json; ground truth is read only there, after the fit) and
 knee MAE-MA from metrics.json (against the reference, here exact).
 
-The issue asks for R_sb <= 1 deg, clock offset <= 2 ms and knee MAE-MA <= 1 deg. A CI-sized fit does not
-reach the first two: measured on this trial (seed 5, 3 s, 600 steps, 2026-12-20, see the report) the fit
-gave R_sb 1.77 deg (thigh; shank 0.74), clock 2.8 ms, knee MAE-MA 0.31 deg; at 300 steps 3.8 deg, 10.6 ms,
-2.0 deg. The bounds below are those measurements plus a stated margin (about 40 %), so a fit that gets
-clearly worse fails; they are not the issue's targets, which need a longer fit (benchmarks/).
+The issue asks for R_sb <= 1 deg, clock offset <= 2 ms and knee MAE-MA <= 1 deg of a noise-free trial;
+:func:`test_noise_free_trial_recovers_calibration_clock_and_knee` asserts exactly those, on a trial
+whose keypoints also carry no systematic offset from the model's sites (``sim.body.marker_offset_sd_m=0``:
+the subject's 1 cm marker offsets are, like the detector's noise, an error of the keypoints; they put a
+statistical floor of ~1 deg on the segment orientations the video can give, and so on R_sb). Measured
+(seed 5, 3 s, 600 steps, 2026-12-23, docs/decisions.md S1): R_sb 0.13 / 0.13 deg, clock 1.7 ms, knee
+0.19 deg; before the spline's constant offset (S1) the same fit froze a 3.6 deg pelvis-tilt error into
+the thigh's R_sb (1.2 deg, clock 2.3 ms). The same trial with the marker offsets is held to measured
+bounds below.
 
 Seeds: 5 (and 6 for the setups), development seeds; README's figures use report seeds 100-102.
 """
@@ -58,7 +62,8 @@ def body():
 def sims(tmp_path_factory):
     out = tmp_path_factory.mktemp("science")
     clean = ["duration_s=3", "noise_scale=0"]
-    return {"right": simulate_trial(clean, out / "right", seed=5),
+    return {"right": simulate_trial(clean + ["sim.body.marker_offset_sd_m=0"], out / "right", seed=5),
+            "right_markers": simulate_trial(clean, out / "right_markers", seed=5),
             "left": simulate_trial(clean + ["sim.imu.side=l"], out / "left", seed=6),
             "single": simulate_trial(clean + ["sim.imu.kinds=[shank]"], out / "single", seed=6),
             "no_attitude": simulate_trial(clean + ["sim.phone.attitude=false"], out / "noatt", seed=6),
@@ -68,9 +73,20 @@ def sims(tmp_path_factory):
 def test_noise_free_trial_recovers_calibration_clock_and_knee(sims, body):
     r = _fit(sims["right"], sims["out"] / "run_right", body, 600, 60)
     print("noise-free right leg:", {k: v for k, v in r.items() if k != "run"})
-    assert r["R_sb"] <= 2.5            # measured 1.77 deg
-    assert r["clock_ms"] <= 4.0        # measured 2.8 ms
-    assert r["knee"]["knee_angle_r"] <= 0.6   # measured 0.31 deg
+    assert r["R_sb"] <= 1.0            # the issue's bounds; measured 0.13 deg
+    assert r["clock_ms"] <= 2.0        # measured 1.7 ms
+    assert r["knee"]["knee_angle_r"] <= 1.0   # measured 0.19 deg
+
+
+def test_noise_free_trial_with_marker_offsets(sims, body):
+    """The same trial with the subject's 1 cm marker offsets (the simulator's default). Measured
+    2026-12-23: R_sb 0.80 deg (thigh; shank 0.38), clock 2.35 ms, knee 0.26 deg (before S1: 1.77, 2.8,
+    0.31). Bounds: measured + ~40 %."""
+    r = _fit(sims["right_markers"], sims["out"] / "run_right_markers", body, 600, 60)
+    print("noise-free right leg, marker offsets:", {k: v for k, v in r.items() if k != "run"})
+    assert r["R_sb"] <= 1.15
+    assert r["clock_ms"] <= 3.3
+    assert r["knee"]["knee_angle_r"] <= 0.4
 
 
 def test_fit_never_reads_ground_truth(sims, body, tmp_path):
@@ -90,13 +106,14 @@ def test_fit_never_reads_ground_truth(sims, body, tmp_path):
 
 @pytest.mark.parametrize("setup,side,bounds", [
     # (R_sb deg, clock ms, knee MAE-MA deg of the instrumented leg). Measured on these noise-free 3 s
-    # trials (seed 6), 300 steps, 2026-12-20: left R_sb 4.23, clock 12.9, knee_l 3.57; single (shank
-    # only) 2.45, 13.2, knee_r 5.03; no phone attitude 16.4, 14.9, knee_r 4.71. Bounds = measured + ~40 %.
-    # These are far from the noise-free right-leg fit above (600 steps, seed 5): a 300-step fit of seed 6
-    # is not converged, and without phone attitude R_sb is poorly determined (see the report/decisions H3).
-    ("left", "l", (6.0, 18.0, 5.0)),
-    ("single", "r", (3.5, 18.5, 7.0)),
-    ("no_attitude", "r", (23.0, 21.0, 6.6)),
+    # trials (seed 6), 300 steps, 2026-12-23 (with the spline's constant offset, decisions S1): left
+    # R_sb 2.18, clock 2.87, knee_l 0.46; single (shank only) 1.60, 6.59, knee_r 2.38; no phone attitude
+    # 11.5, 1.75, knee_r 0.52 (before S1: 4.23 / 12.9 / 3.57, 2.45 / 13.2 / 5.03, 16.4 / 14.9 / 4.71).
+    # Bounds = measured + ~40 %. A 300-step fit is not converged, and without phone attitude R_sb is
+    # poorly determined (the camera's tilt, hence the body's, is then only seen through the IMUs).
+    ("left", "l", (3.1, 4.0, 0.65)),
+    ("single", "r", (2.25, 9.2, 3.35)),
+    ("no_attitude", "r", (16.1, 2.45, 0.75)),
 ])
 def test_setups_fit_to_stated_bounds(sims, body, setup, side, bounds):
     r = _fit(sims[setup], sims["out"] / f"run_{setup}", body, 300, 60)

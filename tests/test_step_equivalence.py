@@ -4,6 +4,11 @@
 speed changes) with ``python tests/test_step_equivalence.py --write``: the loss terms and every
 parameter gradient of one full fusion step (sensors on, every stream) on the bundled sample trial, from
 a fixed, perturbed model state. The rewritten step must reproduce them to float32 rounding.
+
+Parameters added after the reference was written start at values that leave the step unchanged, and are
+checked on their own: the spline's constant ``trajectory.offset`` (zero; docs/decisions.md S1) adds to
+every control point's contribution, so its gradient is the column sum of the control points' gradient
+(B-spline bases sum to one).
 """
 
 from __future__ import annotations
@@ -25,6 +30,10 @@ ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / "tests" / "fixtures" / "step" / "reference.pt"
 
 
+#: parameters newer than the reference (left at their neutral initial value, not perturbed)
+NEWER = ("trajectory.offset",)
+
+
 def one_step_terms_and_grads(tmp: Path) -> dict:
     register()
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
@@ -33,7 +42,9 @@ def one_step_terms_and_grads(tmp: Path) -> dict:
     f = Fitter(load_trial(SAMPLE_TRIAL), cfg, tmp, None)
     g = torch.Generator().manual_seed(123)
     with torch.no_grad():  # a generic state: every parameter away from its initial value
-        for _, p in sorted(f.model.named_parameters()):
+        for n, p in sorted(f.model.named_parameters()):
+            if n in NEWER:
+                continue
             p.add_(0.05 * torch.randn(p.shape, generator=g))
     f.objective.sensors_on = True
     gen = torch.Generator().manual_seed(7)
@@ -53,7 +64,9 @@ def test_step_terms_and_gradients_equal_the_reference(tmp_path):
     assert set(new["terms"]) == set(ref["terms"])
     for k, v in ref["terms"].items():
         torch.testing.assert_close(new["terms"][k], v, rtol=1e-6, atol=1e-8, msg=lambda m: f"term {k}: {m}")
-    assert set(new["grads"]) == set(ref["grads"])
+    assert set(new["grads"]) == set(ref["grads"]) | set(NEWER)
+    torch.testing.assert_close(new["grads"]["trajectory.offset"], new["grads"]["trajectory.ctrl"].sum(0),
+                               rtol=1e-5, atol=1e-6 * float(new["grads"]["trajectory.ctrl"].abs().max()))
     for n, gref in ref["grads"].items():
         gnew = new["grads"][n]
         # relative to the gradient's own scale (single elements near 0 carry rounding only)
