@@ -85,16 +85,26 @@ _SLOTS: dict[int, tuple] = {}
 
 
 def _slot_constants(tree: Tree) -> tuple[Tensor, ...]:
-    """The per-dof constants of every chain slot, slot order (step k, then segment): A, B, C (D, 3, 3),
-    axis_slide, axis_hinge, pos (D, 3). Cached per tree (trees are cached by the body model)."""
+    """The per-dof constants of every chain slot, slot order (step k, then segment), batch-last: A, B, C
+    (3, 3, D, 1), axis_slide, axis_hinge, pos (3, D, 1). Cached per tree (trees are cached by the body
+    model)."""
     hit = _SLOTS.get(id(tree))
     if hit is not None and hit[0] is tree:
         return hit[1]
     sizes = tree.chain_len
-    out = tuple(torch.cat([x[:n, k] for k, n in enumerate(sizes)], dim=0)
-                for x in (tree.A, tree.B, tree.C, tree.axis_slide, tree.axis_hinge, tree.pos))
-    _SLOTS[id(tree)] = (tree, out)
-    return out
+    out = []
+    for x in (tree.A, tree.B, tree.C, tree.axis_slide, tree.axis_hinge, tree.pos):
+        s = torch.cat([x[:n, k] for k, n in enumerate(sizes)], dim=0)      # (D, 3, 3) or (D, 3)
+        out.append(s.permute(*range(1, s.dim()), 0)[..., None].contiguous())  # (3, 3, D, 1) or (3, D, 1)
+    _SLOTS[id(tree)] = (tree, tuple(out))
+    return _SLOTS[id(tree)][1]
+
+
+def _mm(A: Tensor, X: Tensor) -> Tensor:
+    """Batch-last 3x3 products: A (3, 3, n, B) @ X (3, c, n, B) -> (3, c, n, B). One broadcast multiply
+    and one sum over contiguous rows of n*B numbers: several times faster on a CPU than ``bmm`` of n*B
+    3x3 matrices, forward and backward (decisions.md, speed 2026-12-23)."""
+    return (A[:, :, None] * X[None]).sum(1)
 
 
 def forward_kinematics(tree: Tree, q: Tensor, qdot: Tensor | None = None,
@@ -113,6 +123,9 @@ def forward_kinematics(tree: Tree, q: Tensor, qdot: Tensor | None = None,
     Returns:
         keypoints (B, K, 3) world; R_nb (B, S, 3, 3); p_nb (B, S, 3); w_b (B, S, 3) segment angular
         velocity in segment axes, or None. Segments in public order.
+
+    Inside, every quantity is batch-last (rotations (3, 3, n, B), vectors (3, n, B)), so each 3x3
+    product is elementwise work over contiguous rows (:func:`_mm`).
     """
     Bsz = q.shape[0]
     # ---- stage 1: joint chains, chain order -------------------------------------------------------
@@ -121,33 +134,35 @@ def forward_kinematics(tree: Tree, q: Tensor, qdot: Tensor | None = None,
     # instead of slicing keeps the backward free of zero-fills).
     sizes = list(tree.chain_len)
     A_s, B_s, C_s, slide_s, hinge_s, pos_s = _slot_constants(tree)
-    q_s = take(q, 1, tree.slot_dof)                                       # (B, D)
-    R_locs = (A_s + torch.sin(q_s)[..., None, None] * B_s
-              + (1.0 - torch.cos(q_s))[..., None, None] * C_s).split(sizes, dim=1)   # B = C = 0 for slides
+    q_s = take(q.T, 0, tree.slot_dof)                                     # (D, B)
+    R_locs = (A_s + torch.sin(q_s) * B_s + (1.0 - torch.cos(q_s)) * C_s).split(sizes, dim=2)  # B = C = 0 for slides
     cols = []  # t (translation) and v (angular velocity) share every rotation they are multiplied by,
-    # so they travel together as the columns of one (B, n, 3, 1|2) tensor: one bmm per product, not two.
+    # so they travel together as the columns of one (3, 1|2, n, B) tensor: one product, not two.
     if positions:
-        pos = pos_s if seg_scale is None else pos_s * take(seg_scale, -1, tree.slot_pos_segment)[..., None]
-        cols.append((pos + slide_s * q_s[..., None]).expand(Bsz, -1, 3))
+        pos = pos_s
+        if seg_scale is not None:
+            ps = take(seg_scale, -1, tree.slot_pos_segment)               # (D,) or (B, D)
+            pos = pos_s * (ps[:, None] if ps.dim() == 1 else ps.T)
+        cols.append((pos + slide_s * q_s).expand(3, -1, Bsz))
     if qdot is not None:
-        cols.append(hinge_s * take(qdot, 1, tree.slot_dof)[..., None])
-    TV_locs = torch.stack(cols, dim=-1).split(sizes, dim=1) if cols else None
+        cols.append(hinge_s * take(qdot.T, 0, tree.slot_dof))
+    TV_locs = torch.stack(cols, dim=1).split(sizes, dim=2) if cols else None
     R = TV = None
     done_R, done_TV = [], []
     for k, n in enumerate(sizes):
         if k > 0 and n < sizes[k - 1]:  # segments [n, n_prev) finished at step k-1
             m = sizes[k - 1] - n
-            R, Rd = R.split([n, m], dim=1)
+            R, Rd = R.split([n, m], dim=2)
             done_R.append(Rd)
             if TV is not None:
-                TV, TVd = TV.split([n, m], dim=1)
+                TV, TVd = TV.split([n, m], dim=2)
                 done_TV.append(TVd)
         if k == 0:
             R, TV = R_locs[0], (TV_locs[0] if TV_locs is not None else None)
         else:
             if TV is not None:
-                TV = TV + R @ TV_locs[k]
-            R = R @ R_locs[k]
+                TV = TV + _mm(R, TV_locs[k])
+            R = _mm(R, R_locs[k])
     done_R.append(R)
     if TV is not None:
         done_TV.append(TV)
@@ -155,26 +170,28 @@ def forward_kinematics(tree: Tree, q: Tensor, qdot: Tensor | None = None,
         return _tree_rotations_only(tree, done_R)
     # chain order, then depth order
     c2d = tree.chain_to_depth
-    R_j = take(torch.cat(done_R[::-1], dim=1), 1, c2d)
-    TV_j = take(torch.cat(done_TV[::-1], dim=1), 1, c2d)
+    R_j = take(torch.cat(done_R[::-1], dim=2), 2, c2d)
+    TV_j = take(torch.cat(done_TV[::-1], dim=2), 2, c2d)
 
     # ---- stage 2: segment tree, depth order -------------------------------------------------------
     lsz = [b - a for a, b in tree.levels]
-    R_l, TV_l = R_j.split(lsz, dim=1), TV_j.split(lsz, dim=1)
+    R_l, TV_l = R_j.split(lsz, dim=2), TV_j.split(lsz, dim=2)
     Rs, TVs = [R_l[0]], [TV_l[0]]
     for li in range(1, len(lsz)):
         a, b = tree.levels[li]
         par = tree.parent_in_level[a:b]
-        Rp = take(Rs[-1], 1, par)
-        TVs.append(take(TVs[-1], 1, par) + Rp @ TV_l[li])
-        Rs.append(Rp @ R_l[li])
+        Rp = take(Rs[-1], 2, par)
+        TVs.append(take(TVs[-1], 2, par) + _mm(Rp, TV_l[li]))
+        Rs.append(_mm(Rp, R_l[li]))
     d2p = tree.depth_to_public
-    R_nb = take(torch.cat(Rs, dim=1), 1, d2p)                           # (B, S, 3, 3)
-    TV_n = take(torch.cat(TVs, dim=1), 1, d2p)
+    R_s = take(torch.cat(Rs, dim=2), 2, d2p)                              # (3, 3, S, B)
+    TV_n = take(torch.cat(TVs, dim=2), 2, d2p)                            # (3, c, S, B)
+    R_nb = R_s.permute(3, 2, 0, 1).contiguous()                           # (B, S, 3, 3)
     if not positions:  # TV holds the angular velocity only
-        return None, R_nb, None, mtv3(R_nb, TV_n[..., 0])
-    p_nb = TV_n[..., 0]
-    w_b = mtv3(R_nb, TV_n[..., 1]) if qdot is not None else None
+        return None, R_nb, None, _mtv(R_s, TV_n[:, 0])
+    p_s = TV_n[:, 0]                                                      # (3, S, B)
+    p_nb = p_s.permute(2, 1, 0).contiguous()
+    w_b = _mtv(R_s, TV_n[:, 1]) if qdot is not None else None
 
     # ---- keypoints ----------------------------------------------------------------------------------
     ss = tree.site_segment
@@ -187,26 +204,31 @@ def forward_kinematics(tree: Tree, q: Tensor, qdot: Tensor | None = None,
         keypoints = p_nb.new_zeros(Bsz, 0, 3)
     elif site_pos.dim() == 2:
         # Shared site positions: keypoints are one linear map of the segment poses [R | p], i.e. a
-        # single GEMM (B*3, S*4) @ (S*4, K) instead of gathering a 3x3 matrix per keypoint.
-        K, S = site_pos.shape[0], R_nb.shape[1]
+        # single GEMM (K, S*4) @ (S*4, 3*B) instead of gathering a 3x3 matrix per keypoint.
+        K, S = site_pos.shape[0], R_s.shape[2]
         M = torch.zeros(K, S, 4, dtype=site_pos.dtype, device=site_pos.device)
         M = M.index_put((torch.arange(K, device=ss.device), ss),
                         torch.cat([site_pos, torch.ones_like(site_pos[:, :1])], dim=-1))
-        T = torch.cat([R_nb, p_nb[..., None]], dim=-1)                   # (B, S, 3, 4)
-        keypoints = (T.permute(0, 2, 1, 3).reshape(-1, S * 4) @ M.reshape(K, S * 4).T)
-        keypoints = keypoints.reshape(-1, 3, K).transpose(1, 2)
+        T = torch.cat([R_s, p_s[:, None]], dim=1)                         # (3, 4, S, B)
+        X = T.permute(2, 1, 0, 3).reshape(S * 4, 3 * Bsz)
+        keypoints = (M.reshape(K, S * 4) @ X).view(K, 3, Bsz).permute(2, 0, 1).contiguous()
     else:
         keypoints = take(p_nb, 1, ss) + mv3(take(R_nb, 1, ss), site_pos)
     return keypoints, R_nb, p_nb, w_b
 
 
+def _mtv(R_s: Tensor, v: Tensor) -> Tensor:
+    """Batch-last R^T v: R_s (3, 3, S, B), v (3, S, B) -> (B, S, 3)."""
+    return (R_s * v[:, None]).sum(0).permute(2, 1, 0).contiguous()
+
+
 def _tree_rotations_only(tree: Tree, done_R: list[Tensor]):
     """Stage 2 for rotations alone (``positions=False`` without rates)."""
-    R_j = take(torch.cat(done_R[::-1], dim=1), 1, tree.chain_to_depth)
+    R_j = take(torch.cat(done_R[::-1], dim=2), 2, tree.chain_to_depth)
     lsz = [b - a for a, b in tree.levels]
-    R_l = R_j.split(lsz, dim=1)
+    R_l = R_j.split(lsz, dim=2)
     Rs = [R_l[0]]
     for li in range(1, len(lsz)):
         a, b = tree.levels[li]
-        Rs.append(take(Rs[-1], 1, tree.parent_in_level[a:b]) @ R_l[li])
-    return None, take(torch.cat(Rs, dim=1), 1, tree.depth_to_public), None, None
+        Rs.append(_mm(take(Rs[-1], 2, tree.parent_in_level[a:b]), R_l[li]))
+    return None, take(torch.cat(Rs, dim=2), 2, tree.depth_to_public).permute(3, 2, 0, 1).contiguous(), None, None
