@@ -210,10 +210,15 @@ class SplineTrajectory(Trajectory):
         w3 = s3 / 6
         return self._blend(i, (w0, w1, w2, w3))
 
+    def _points(self, i: Tensor) -> Tensor:
+        """The 4 control points of every sample, point-major (4, N, 43): one gather (index_select: fast
+        backward)."""
+        return torch.index_select(self.ctrl, 0, (i[None, :] + torch.arange(4)[:, None]).reshape(-1)).view(4, -1, N_RAW)
+
     def _blend(self, i: Tensor, w: tuple[Tensor, ...]) -> Tensor:
-        # one gather of the 4 control points of every sample (index_select: fast backward)
-        P = torch.index_select(self.ctrl, 0, (i[:, None] + torch.arange(4)).reshape(-1)).view(-1, 4, N_RAW)
-        return (torch.cat(w, dim=-1)[:, None, :] @ P)[:, 0]   # (N, 1, 4) @ (N, 4, 43)
+        # point-major multiply and sum over the 4 points: ~2x faster forward + backward than the
+        # (N, 1, 4) @ (N, 4, 43) bmm on a CPU (decisions.md, speed 2026-12-23)
+        return (torch.stack(w) * self._points(i)).sum(0)   # (4, N, 1) * (4, N, 43)
 
     def raw_with_rate(self, t: Tensor) -> tuple[Tensor, Tensor]:
         """u and du/dt in closed form (the B-spline's derivative basis): equal to torch.func.jvp of
@@ -224,10 +229,10 @@ class SplineTrajectory(Trajectory):
         s2, s3 = s * s, s * s * s
         w = ((1 - s) ** 3 / 6, (3 * s3 - 6 * s2 + 4) / 6, (-3 * s3 + 3 * s2 + 3 * s + 1) / 6, s3 / 6)
         dw = (-(1 - s) ** 2 / 2, (3 * s2 - 4 * s) / 2, (-3 * s2 + 2 * s + 1) / 2, s2 / 2)
-        P = torch.index_select(self.ctrl, 0, (i[:, None] + torch.arange(4)).reshape(-1)).view(-1, 4, N_RAW)
-        # both bases in one (N, 2, 4) @ (N, 4, 43) product
-        W = torch.stack([torch.cat(w, dim=-1), torch.cat(dw, dim=-1) / self.dt], dim=1)
-        u, du = (W @ P).unbind(1)
+        P = self._points(i)                                                   # (4, N, 43)
+        # both bases at once, point-major: (2, 4, N, 1) * (1, 4, N, 43) summed over the 4 points
+        W = torch.stack([torch.stack(w), torch.stack(dw) / self.dt])
+        u, du = (W * P[None]).sum(1).unbind(0)
         return u, du
 
 
