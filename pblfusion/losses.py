@@ -50,6 +50,19 @@ def keypoint_residual_cm(p_model_n: Tensor, p_det_c: Tensor, R_nc: Tensor, valid
     return 100.0 * safe_norm(d)
 
 
+def video_residuals(p_model_n: Tensor, R_nc: Tensor, p_det_c: Tensor, x_det: Tensor, valid: Tensor,
+                    camera: dict) -> tuple[Tensor, Tensor]:
+    """Both video residuals from one rotation of the model keypoints into the camera frame: the
+    keypoint residual (cm, :func:`keypoint_residual_cm`) is rotation invariant, so it is taken in camera
+    axes, ||centre(R_nc^T p_model) - centre(p_det)|| (centring commutes with rotation), and the
+    reprojection (px, :func:`reprojection_residual_px`) projects the same R_nc^T p_model. Same numbers
+    as the two functions; one (K, 3) @ (3, 3) product per frame instead of two. Returns (r3, r2), (N, K)."""
+    w = valid.to(p_model_n.dtype)
+    p_c = p_model_n @ R_nc  # row vectors: (R_nc^T p)^T = p^T R_nc
+    r3 = 100.0 * safe_norm(centre(p_c, w) - centre(p_det_c, w))
+    return r3, safe_norm(project(p_c, **camera) - x_det)
+
+
 def project(p_c: Tensor, fx: float, fy: float, cx: float, cy: float,
             distortion: Tensor | None = None, min_depth: float = 0.05) -> Tensor:
     """Pinhole projection with OpenCV distortion k1 k2 p1 p2 k3: (..., 3) camera frame -> (..., 2) px.

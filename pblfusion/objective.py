@@ -16,8 +16,7 @@ from torch import Tensor
 
 from .config import FitConfig, LossConfig, Robust, TermConfig
 from .data import FitData
-from .losses import (attitude_residual_deg, huber, keypoint_residual_cm, reprojection_residual_px,
-                     vector_residual_deg_s, weighted_mean)
+from .losses import attitude_residual_deg, huber, vector_residual_deg_s, video_residuals, weighted_mean
 from .model import FusionModel, Predictions
 from .schedule import Anneal
 from .runs import RESIDUAL_OF_TERM, Residuals
@@ -99,9 +98,8 @@ class Objective:
             if key.kind is StreamKind.VIDEO:
                 conf = d.conf[i]
                 valid = conf > 0
-                out[key] = {"r3": keypoint_residual_cm(p.value, d.kp3d[i], p.R_nc, valid),
-                            "r2": reprojection_residual_px(p.value, p.R_nc, d.kp2d[i], d.camera),
-                            "conf": conf, "valid": valid}
+                r3, r2 = video_residuals(p.value, p.R_nc, d.kp3d[i], d.kp2d[i], valid, d.camera)
+                out[key] = {"r3": r3, "r2": r2, "conf": conf, "valid": valid}
             elif key.kind is StreamKind.PHONE_ATTITUDE:
                 out[key] = {"r": attitude_residual_deg(p.value, d.R_nc_meas[i])}
             elif key.kind is StreamKind.PHONE_GYRO:
