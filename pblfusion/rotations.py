@@ -97,10 +97,11 @@ def geodesic_angle(R_a: Tensor, R_b: Tensor) -> Tensor:
 
     Uses atan2(|vee(A)|, (tr A - 1)/2) rather than acos((tr A - 1)/2): same value (paper eq. 10), but
     the gradient stays finite at identity, where acos' derivative is infinite.
+    With A = R_a^T R_b, without forming A (no 3x3 product): tr A = sum(R_a * R_b) and
+    2 vee(A) = sum_k R_b[k] x R_a[k] over the rows k.
     """
-    A = R_a.transpose(-1, -2) @ R_b
-    s = safe_norm(vee(A))
-    c = 0.5 * (A[..., 0, 0] + A[..., 1, 1] + A[..., 2, 2] - 1.0)
+    s = 0.5 * safe_norm(torch.linalg.cross(R_b, R_a, dim=-1).sum(-2))
+    c = 0.5 * ((R_a * R_b).sum((-1, -2)) - 1.0)
     return torch.atan2(s, c)
 
 
