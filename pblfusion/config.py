@@ -102,7 +102,7 @@ class AutoStop:
 @dataclass
 class FitSection:
     mode: FitMode = FitMode.fusion
-    steps: Any = 1500              # an int, or "auto": stop by the plateau rule (AutoStop), at most max_steps
+    steps: Any = "auto"            # "auto": stop by the plateau rule (AutoStop), at most max_steps; or an int
     max_steps: int = 3000          # fit.steps=auto: the most steps
     auto: "AutoStop" = field(default_factory=lambda: AutoStop())
     samples_per_stream: int = 500  # per 10 s of video (data.samples_per_step), at most samples_max

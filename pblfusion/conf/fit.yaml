@@ -20,8 +20,8 @@ seed: 0                       # seeds the network init and the per-step random s
 
 fit:
   mode: fusion                # video: keypoints + reprojection + phone gyro/attitude; fusion: + IMUs
-  steps: 1500                 # optimisation steps (paper: 20,000 on a GPU; see docs/decisions.md), or auto:
-                              # stop by the plateau rule below, at most max_steps (not the default: P7)
+  steps: auto                 # auto: stop by the plateau rule below, at most max_steps (decisions P5, S3); or a
+                              # number of optimisation steps (paper: 20,000 on a GPU; 1500 was the default before S3)
   max_steps: 3000             # steps=auto: the most steps
   auto:                       # steps=auto (docs/decisions.md P5-P6): schedules in fractions of `length` steps;
     length: 1000              # from max(calib_start, anneal_end) x length on, EMA (ema_steps) of every data
