@@ -62,7 +62,8 @@ class CalibInit(_Choice):
 
 class SessionFit(_Choice):
     joint = "joint"        # a session's trials share body scale, marker offsets and R_sb per sensor set
-    separate = "separate"  # every trial alone (still one process)
+    separate = "separate"  # every trial alone (still one process), one after another
+    batch = "batch"        # every trial alone, all optimised together in one loop (pblfusion/batch.py)
 
 
 class Experiment(_Choice):

@@ -641,6 +641,12 @@ def main(dcfg: DictConfig) -> None:
     try:
         if cfg.trial.dirs:  # several trials in one process, a session's jointly (pblfusion/session.py)
             from .config import SessionFit
+
+            if cfg.fit.session is SessionFit.batch:  # untied trials in one loop (pblfusion/batch.py)
+                from .batch import run_batch_dirs
+
+                run_batch_dirs(cfg, cfg.trial.dirs, run_dir)
+                return
             from .session import run_trials
 
             run_trials(cfg, cfg.trial.dirs, run_dir, joint=cfg.fit.session is SessionFit.joint)

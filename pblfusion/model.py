@@ -9,7 +9,7 @@ the predictions with the measurements. Used by the fit (random samples every ste
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 from torch import Tensor, nn
@@ -61,6 +61,47 @@ class Predictions:
         return self.streams.items()
 
 
+@dataclass
+class KinematicsCall:
+    """One body-model call of a prediction (:meth:`FusionModel.predict_gather`): ``kind`` "keypoints"
+    (video rows: q (N, 40) -> model keypoints (N, K, 3)) or "segments" (IMU rows: q and, in the rated
+    pass, qd -> (R_nb (N, M, 3, 3), w_b (N, M, 3) | None) of ``segments``). ``model``'s body, scale and
+    marker offsets; ``result`` is filled by :meth:`FusionModel.run_kinematics` or a batch of trials."""
+
+    model: FusionModel
+    kind: str
+    q: Tensor
+    qd: Tensor | None = None
+    segments: tuple = ()
+    result: object = None
+
+
+@dataclass
+class _Pass:
+    cam_keys: list
+    Rs: dict
+    ws: dict
+    video: dict = field(default_factory=dict)
+    imu: KinematicsCall | None = None
+    imu_keys: list = field(default_factory=list)
+    which: Tensor | None = None
+    sizes: list = field(default_factory=list)
+
+
+@dataclass
+class PredictPlan:
+    """:meth:`FusionModel.predict_gather`'s result: the samples, the IMU rows' phone times, and per
+    pass (plain, rated) the evaluated camera and the body-model calls to make."""
+
+    samples: Mapping
+    t_phone: dict
+    passes: dict = field(default_factory=dict)
+
+    @property
+    def calls(self) -> list[KinematicsCall]:
+        return [c for p in self.passes.values() for c in [*p.video.values(), *([p.imu] if p.imu else [])]]
+
+
 class FusionModel(nn.Module):
     """Every learnable quantity of one fit, and predictions of every stream."""
 
@@ -108,7 +149,17 @@ class FusionModel(nn.Module):
         kinematics call per kind, so the op count per step does not grow with the number of IMUs
         (measured: benchmarks/bench_fit.py). Each evaluation computes the camera only at the rows of
         the streams that need it (video, phone) and the coordinates only at the rows that need them
-        (video, IMUs): :meth:`~pblfusion.trajectory.Trajectory.evaluate`."""
+        (video, IMUs): :meth:`~pblfusion.trajectory.Trajectory.evaluate`.
+
+        Three stages (a batch of trials runs the middle one for all its trials at once,
+        pblfusion.batch): :meth:`predict_gather` (trajectory, clocks; the body-model calls to make),
+        :meth:`run_kinematics` (those calls), :meth:`predict_scatter` (the streams' predictions)."""
+        plan = self.predict_gather(samples)
+        self.run_kinematics(plan.calls)
+        return self.predict_scatter(plan)
+
+    def predict_gather(self, samples: Mapping[StreamKey, Tensor]) -> PredictPlan:
+        """The trajectory evaluations of :meth:`predict` and the body-model calls still to be made."""
         d, traj = self.data, self.trajectory
         # per pass (plain, rated): the streams by what they need of the head; (key, phone times)
         need = {False: {"camera": [], "both": [], "coords": []}, True: {"camera": [], "both": [], "coords": []}}
@@ -127,11 +178,12 @@ class FusionModel(nn.Module):
                 t_phone[key] = self.imu_times(key.imu, t_imu)
                 t, role = t_phone[key].clamp(d.t0, d.t1), "coords"
             need[kind.needs_rates][role].append((key, t))
-        out: dict[StreamKey, StreamPrediction] = {}
+        plan = PredictPlan(samples, t_phone)
+        segs = tuple(dict.fromkeys(self.imu_segments))
         for rates, g in need.items():
             if not any(g.values()):
                 continue
-            cat = lambda rows: torch.cat([t for _, t in rows]) if rows else d.t_video[:0]  # noqa: E731
+            cat = lambda rows: torch.cat([t for _, t in rows]) if rows else d.t_video[:0]
             q, qd, R, w_c = traj.evaluate(cat(g["camera"]), cat(g["both"]), cat(g["coords"]), rates=rates)
             cam_keys = [k for k, _ in g["camera"] + g["both"]]
             q_keys = [k for k, _ in g["both"] + g["coords"]]
@@ -139,36 +191,60 @@ class FusionModel(nn.Module):
             q_sizes = [len(t) for _, t in g["both"] + g["coords"]]
             Rs = dict(zip(cam_keys, R.split(cam_sizes)))
             qs = dict(zip(q_keys, q.split(q_sizes)))
-            if rates:
-                ws = dict(zip(cam_keys, w_c.split(cam_sizes)))
-                qds = dict(zip(q_keys, qd.split(q_sizes)))
+            ws = dict(zip(cam_keys, w_c.split(cam_sizes))) if rates else {}
+            p = _Pass(cam_keys, Rs, ws)
             for key in cam_keys:
                 if key.kind is StreamKind.VIDEO:
-                    kp = self.body(qs[key], None, self.scale(), self.marker_offsets).keypoints
+                    p.video[key] = KinematicsCall(self, "keypoints", qs[key])
+            imu_keys = [k for k, _ in g["coords"]]
+            if imu_keys:
+                which = torch.cat([torch.full((len(qs[k]),), k.imu, dtype=torch.long) for k in imu_keys])
+                n = len(which)  # the IMU rows are the last ones, in imu_keys' order
+                p.imu_keys, p.which, p.sizes = imu_keys, which, [len(qs[k]) for k in imu_keys]
+                p.imu = KinematicsCall(self, "segments", q[len(q) - n:], qd[len(qd) - n:] if rates else None, segs)
+            plan.passes[rates] = p
+        return plan
+
+    def run_kinematics(self, calls: list[KinematicsCall]) -> None:
+        """Make the body-model calls of one :class:`PredictPlan` (this model's scale and offsets)."""
+        for c in calls:
+            if c.kind == "keypoints":
+                c.result = self.body(c.q, None, self.scale(), self.marker_offsets).keypoints
+            else:
+                c.result = self.body.segment_kinematics(c.q, c.segments, c.qd, self.scale())
+
+    def predict_scatter(self, plan: PredictPlan) -> Predictions:
+        """The streams' predictions from a :class:`PredictPlan` whose kinematics calls were made."""
+        d, samples = self.data, plan.samples
+        out: dict[StreamKey, StreamPrediction] = {}
+        for rates, p in plan.passes.items():
+            for key in p.cam_keys:
+                if key.kind is StreamKind.VIDEO:
+                    kp = p.video[key].result
                     if not self._kp_identity:  # detected columns in another order / a subset
                         kp = torch.index_select(kp, 1, d.kp_index)
-                    out[key] = StreamPrediction(kp, R_nc=Rs[key])
+                    out[key] = StreamPrediction(kp, R_nc=p.Rs[key])
                 elif key.kind is StreamKind.PHONE_ATTITUDE:
-                    out[key] = StreamPrediction(Rs[key])
+                    out[key] = StreamPrediction(p.Rs[key])
                 elif key.kind is StreamKind.PHONE_GYRO:
-                    out[key] = StreamPrediction(ws[key])  # w_c = vee(R_nc^T dR_nc/dt) (eq. 7), exactly
-            imu_keys = [k for k, _ in g["coords"]]
-            if not imu_keys:
+                    out[key] = StreamPrediction(p.ws[key])  # w_c = vee(R_nc^T dR_nc/dt) (eq. 7), exactly
+            if p.imu is None:
                 continue
-            which = torch.cat([torch.full((len(qs[k]),), k.imu, dtype=torch.long) for k in imu_keys])
-            q_imu = q[len(q) - len(which):]  # the IMU rows are the last ones, in imu_keys' order
-            sizes = [len(qs[k]) for k in imu_keys]
+            imu_keys, which, sizes = p.imu_keys, p.which, p.sizes
+            R_all, w_all = p.imu.result
+            col = torch.tensor([p.imu.segments.index(s) for s in self.imu_segments])[which]
+            rows = torch.arange(len(which))
             if not rates:
-                R_nb = self.imu_orientations_from_q(q_imu, which)
+                R_nb = R_all[rows, col]
                 for key, R_model in zip(imu_keys, R_nb.split(sizes)):
-                    tp = t_phone[key]
+                    tp = plan.t_phone[key]
                     meas = self.imu_attitude_from_sensor(torch.full((len(tp),), key.imu, dtype=torch.long),
                                                          tp.clamp(d.t0, d.t1), d.imus[key.imu].R_nps[samples[key]])
                     out[key] = StreamPrediction(R_model, measured=meas, inside=(tp >= d.t0) & (tp <= d.t1))
             else:
-                w = self.imu_gyros_from_q(q_imu, qd[len(qd) - len(which):], which)
+                w = predict_imu_gyro(w_all[rows, col], self.calib.R_sb()[which])
                 for key, w_hat in zip(imu_keys, w.split(sizes)):
-                    tp = t_phone[key]
+                    tp = plan.t_phone[key]
                     out[key] = StreamPrediction(w_hat, inside=(tp >= d.t0) & (tp <= d.t1))
         return Predictions(out)
 

@@ -91,8 +91,11 @@ class Objective:
     def residuals_at(self, samples: dict[StreamKey, Tensor]) -> dict[StreamKey, dict[str, Tensor]]:
         """Stream -> residual tensors (reporting units) with their weights: video gives ``r3`` (cm) and
         ``r2`` (px) with ``conf`` and ``valid``; the others ``r`` and, for IMU streams, ``inside``."""
+        return self.residuals_of(samples, self.model.predict(samples))
+
+    def residuals_of(self, samples: dict[StreamKey, Tensor], pred: Predictions) -> dict[StreamKey, dict[str, Tensor]]:
+        """:meth:`residuals_at` from already made predictions at ``samples``."""
         d = self.data
-        pred: Predictions = self.model.predict(samples)
         out: dict[StreamKey, dict[str, Tensor]] = {}
         for key, p in pred.items():
             i = samples[key]
@@ -115,9 +118,16 @@ class Objective:
     # -- training -----------------------------------------------------------------------------
     def terms(self, gen: torch.Generator, n: int) -> dict[Term, Tensor]:
         """Unweighted loss terms on ``n`` random samples of every stream (each at its own times)."""
+        idx = self.sample(gen, n)
+        return self.terms_of(self.residuals_at(idx))
+
+    def sample(self, gen: torch.Generator, n: int) -> dict[StreamKey, Tensor]:
+        """``n`` random sample indices of every stream in play (the draws of :meth:`terms`)."""
+        return {k: torch.randint(0, total, (n,), generator=gen) for k, total in self.streams().items()}
+
+    def terms_of(self, ev: dict[StreamKey, dict[str, Tensor]]) -> dict[Term, Tensor]:
+        """The unweighted loss terms of :meth:`terms` from the residuals ``ev`` (:meth:`residuals_of`)."""
         L, m = self.cfg.loss, self.model
-        idx = {k: torch.randint(0, total, (n,), generator=gen) for k, total in self.streams().items()}
-        ev = self.residuals_at(idx)
         v = ev[VIDEO]
         out = {Term.keypoint: weighted_mean(robust_loss(v["r3"], L.keypoint), v["conf"]),
                Term.reprojection: weighted_mean(robust_loss(v["r2"], L.reprojection), v["conf"])}

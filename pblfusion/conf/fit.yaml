@@ -47,7 +47,8 @@ fit:
   warmup_lr: 1.0e-2
   home_model: heading         # heading: R_nn' = Rz(psi(t)); full: SLERP of three learned full rotations (home_model.py)
   session: joint              # with trial.dirs: joint = a session's trials share body scale, marker offsets and R_sb
-                              # per sensor set (pblfusion/session.py); separate = every trial alone
+                              # per sensor set (pblfusion/session.py); separate = every trial alone, one
+                              # after another; batch = every trial alone, all in one loop (pblfusion/batch.py)
 
 hydra:
   job:
