@@ -49,6 +49,10 @@ from .trial import Trial, load_trial
 log = logging.getLogger("pblfusion.batch")
 
 
+class BatchFailed(RuntimeError):
+    """Some trials of a batch failed (each one's summary.json says why); the others' outputs are written."""
+
+
 def batch_kinematics(calls: Sequence[KinematicsCall]) -> None:
     """Make the body-model calls of several models' :class:`~pblfusion.model.PredictPlan` s with one call
     per (body, kind, pass): rows concatenated, each row with its own model's scale and marker offsets.
@@ -229,9 +233,9 @@ def _single_cfg(cfg: FitConfig, trial: Trial) -> FitConfig:
 def run_batch(cfg: FitConfig, trials: Sequence[Trial], dirs: Sequence[Path], body: BodyModel | None = None,
               progress: bool | None = None) -> list:
     """Fit ``trials`` into ``dirs`` as one batch. Returns one FitResult per trial (None: skipped as
-    already done). A trial that fails writes its failed summary.json; a FitError naming the failed
-    trials is raised after the others' outputs are written."""
-    from .fit import CHECKPOINT, FitError, Fitter, publish_fit, summary_record
+    already done). A trial that fails writes its failed summary.json; :class:`BatchFailed` naming the
+    failed trials is raised after the others' outputs are written."""
+    from .fit import CHECKPOINT, Fitter, publish_fit, summary_record
     from .session import _done
 
     t0 = time.perf_counter()
@@ -276,7 +280,7 @@ def run_batch(cfg: FitConfig, trials: Sequence[Trial], dirs: Sequence[Path], bod
         results[i], report = publish_fit(f, c, Path(dirs[i]), wall)
         print(report)
     if failed:
-        raise FitError("in a batch, " + "; ".join(failed))
+        raise BatchFailed("in a batch, " + "; ".join(failed))
     return results
 
 
@@ -303,4 +307,4 @@ def run_batch_dirs(cfg: FitConfig, trial_dirs: Sequence[str | Path], run_dir: st
     return run_batch(cfg, trials, dirs, body=body, progress=progress)
 
 
-__all__ = ["BatchFitter", "batch_kinematics", "run_batch", "run_batch_dirs"]
+__all__ = ["BatchFailed", "BatchFitter", "batch_kinematics", "run_batch", "run_batch_dirs"]

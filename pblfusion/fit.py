@@ -643,9 +643,14 @@ def main(dcfg: DictConfig) -> None:
             from .config import SessionFit
 
             if cfg.fit.session is SessionFit.batch:  # untied trials in one loop (pblfusion/batch.py)
-                from .batch import run_batch_dirs
+                from .batch import BatchFailed, run_batch_dirs
 
-                run_batch_dirs(cfg, cfg.trial.dirs, run_dir)
+                try:
+                    run_batch_dirs(cfg, cfg.trial.dirs, run_dir)
+                except BatchFailed as e:  # each failed trial's summary.json says why; the others are written
+                    print(f"pblfusion.fit: {e}", file=sys.stderr)
+                    if not _is_multirun():
+                        sys.exit(2)
                 return
             from .session import run_trials
 

@@ -6,7 +6,11 @@
 1. simulates a cohort (``--per-population`` trials of each population: typical, stroke, prosthesis);
 2. fits every trial in video and fusion mode, with and without occlusion of the sensorised leg, as
    ONE Hydra multirun of ``python -m pblfusion.fit`` (default launcher: joblib with ``--jobs``
-   workers; anything after ``--`` is passed to that multirun, e.g. a SLURM launcher via submitit);
+   workers; anything after ``--`` is passed to that multirun, e.g. a SLURM launcher via submitit).
+   One job per condition (mode x experiment) fits all the cohort's trials as one batch
+   (``fit.session=batch``, pblfusion/batch.py: one process, one loop, the per-step overhead paid once)
+   into ``fits/<mode>_<experiment>/<trial>/``; ``--per-trial-jobs`` runs one job per trial and
+   condition instead (``fits/<trial>/<mode>_<experiment>/``, e.g. for a cluster with many nodes);
 3. evaluates the run directories (``python -m pblfusion.evaluate``): Tables I-II, Fig. 3-4.
 
 Every stage is idempotent: existing trials are kept, finished fits are skipped (their summary.json
@@ -49,14 +53,25 @@ def simulate_cohort(trials_dir: Path, per_population: int, duration_s: float, se
 
 
 def fit_command(trials_dir: Path, fits_dir: Path, names: list[str], *, modes: str, experiments: str,
-                steps: int | None, jobs: int, extra: list[str], array_parallelism: int = 64) -> list[str]:
+                steps: int | None, jobs: int, extra: list[str], array_parallelism: int = 64,
+                batch: bool = True) -> list[str]:
+    """The multirun of the fits: with ``batch``, one job per (mode, experiment) fitting every trial as one
+    batch (fit.session=batch; the job's own dir holds no .hydra/, so each trial's dir is the run dir the
+    evaluation finds); else one job per trial and condition."""
     launcher = next((a.split("=", 1)[1] for a in extra if a.startswith("hydra/launcher=")), None)
     launcher_given = launcher is not None
-    cmd = [sys.executable, "-m", "pblfusion.fit", "-m",
-           f"trial.root={trials_dir}", "trial.name=" + ",".join(names),
-           f"fit.mode={modes}", f"experiment={experiments}",
-           "fit.progress=false", "fit.threads=1",
-           f"hydra.sweep.dir={fits_dir}", "hydra.sweep.subdir=${trial.name}/${fit.mode}_${experiment.name}"]
+    if batch:
+        dirs = ",".join(str(trials_dir / n) for n in names)
+        cmd = [sys.executable, "-m", "pblfusion.fit", "-m", f"trial.dirs=[{dirs}]", "fit.session=batch",
+               f"fit.mode={modes}", f"experiment={experiments}", "fit.progress=false", "fit.threads=1",
+               f"hydra.sweep.dir={fits_dir}", "hydra.sweep.subdir=${fit.mode}_${experiment.name}",
+               "hydra.output_subdir=null"]
+    else:
+        cmd = [sys.executable, "-m", "pblfusion.fit", "-m",
+               f"trial.root={trials_dir}", "trial.name=" + ",".join(names),
+               f"fit.mode={modes}", f"experiment={experiments}",
+               "fit.progress=false", "fit.threads=1",
+               f"hydra.sweep.dir={fits_dir}", "hydra.sweep.subdir=${trial.name}/${fit.mode}_${experiment.name}"]
     if steps is not None:
         cmd.append(f"fit.steps={steps}")
     if not launcher_given:
@@ -66,8 +81,11 @@ def fit_command(trials_dir: Path, fits_dir: Path, names: list[str], *, modes: st
     return cmd + extra
 
 
-def run_names(names: list[str], modes: str, experiments: str) -> list[str]:
-    """The run subdirectories of the sweep (hydra.sweep.subdir above), in sweep order."""
+def run_names(names: list[str], modes: str, experiments: str, batch: bool = False) -> list[str]:
+    """The run subdirectories of the sweep (hydra.sweep.subdir above; with ``batch`` each trial's dir
+    in its condition's job dir), in trial order."""
+    if batch:
+        return [f"{m}_{e}/{n}" for n in names for m in modes.split(",") for e in experiments.split(",")]
     return [f"{n}/{m}_{e}" for n in names for m in modes.split(",") for e in experiments.split(",")]
 
 
@@ -90,6 +108,9 @@ def main(argv: list[str] | None = None) -> int:
                     + ", ".join(POPULATIONS))
     ap.add_argument("--array-parallelism", type=int, default=64,
                     help="SLURM launchers: jobs of the array running at once (default 64)")
+    ap.add_argument("--per-trial-jobs", action="store_true",
+                    help="one job per trial and condition (fits/<trial>/<mode>_<experiment>/) instead of one "
+                         "batch of all trials per condition (fits/<mode>_<experiment>/<trial>/)")
     a = ap.parse_args(argv)
     out = a.out.resolve()
     trials_dir, fits_dir = out / "trials", out / "fits"
@@ -100,11 +121,11 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--populations: unknown {', '.join(bad)} (choose from {', '.join(POPULATIONS)})")
     names = simulate_cohort(trials_dir, a.per_population, a.duration, a.seed, pops)
     cmd = fit_command(trials_dir, fits_dir, names, modes=a.modes, experiments=a.experiments, steps=a.steps,
-                      jobs=a.jobs, extra=extra, array_parallelism=a.array_parallelism)
+                      jobs=a.jobs, extra=extra, array_parallelism=a.array_parallelism, batch=not a.per_trial_jobs)
     print("+ " + " ".join(cmd), flush=True)
     fits_rc = subprocess.run(cmd).returncode  # a failed or killed job must not stop the evaluation
     _run([sys.executable, "-m", "pblfusion.evaluate", str(fits_dir), "--out", str(out / "evaluation")])
-    states = jobstate.sweep_states(fits_dir, run_names(names, a.modes, a.experiments))
+    states = jobstate.sweep_states(fits_dir, run_names(names, a.modes, a.experiments, batch=not a.per_trial_jobs))
     table = jobstate.format_table(states)
     export.write_text(out / "jobs.md", "# Job states\n\n" + table)
     print(f"\njob states (also in {out / 'jobs.md'}):\n{table}", flush=True)
