@@ -1,7 +1,7 @@
 """Many trials at once: steps/s per trial of a batch (fit.session=batch) against the same trials stepped
 one after another, in one process, measured in alternating blocks (same machine load).
 
-    python benchmarks/bench_batch.py --trials DIR [DIR ...] [--sizes 1 4 12] [--rounds 6] [--block 5]
+    PYTHONPATH=. python benchmarks/bench_batch.py --trials DIR [DIR ...] [--sizes 1 4 12] [--rounds 6] [--block 5]
         [--mode fusion] [--samples 500]
 
 For each batch size B the first B trials get two sets of Fitters (``fit.steps=1500``, fit.threads=1,
@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -25,14 +24,13 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from pblfusion.batch import BatchFitter
+from pblfusion.body import BodyModel
+from pblfusion.config import register
+from pblfusion.fit import Fitter
+from pblfusion.trial import load_trial
 
-from pblfusion.batch import BatchFitter  # noqa: E402
-from pblfusion.body import BodyModel  # noqa: E402
-from pblfusion.config import register  # noqa: E402
-from pblfusion.fit import Fitter  # noqa: E402
-from pblfusion.trial import load_trial  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def make_cfg(*overrides: str):
