@@ -7,10 +7,11 @@
 2. fits every trial in video and fusion mode, with and without occlusion of the sensorised leg, as
    ONE Hydra multirun of ``python -m pblfusion.fit`` (default launcher: joblib with ``--jobs``
    workers; anything after ``--`` is passed to that multirun, e.g. a SLURM launcher via submitit).
-   One job per condition (mode x experiment) fits all the cohort's trials as one batch
-   (``fit.session=batch``, pblfusion/batch.py: one process, one loop, the per-step overhead paid once)
-   into ``fits/<mode>_<experiment>/<trial>/``; ``--per-trial-jobs`` runs one job per trial and
-   condition instead (``fits/<trial>/<mode>_<experiment>/``, e.g. for a cluster with many nodes);
+   One job per trial and condition (``fits/<trial>/<mode>_<experiment>/``) by default; ``--batch``
+   runs one job per condition (mode x experiment) fitting all the cohort's trials as one batch
+   (``fit.session=batch``, pblfusion/batch.py: one process, one loop) into
+   ``fits/<mode>_<experiment>/<trial>/``. Not the default: measured slower at the default 500 samples
+   per stream (docs/decisions.md B4-B5), and under SLURM its job.json is per condition, not per trial;
 3. evaluates the run directories (``python -m pblfusion.evaluate``): Tables I-II, Fig. 3-4.
 
 Every stage is idempotent: existing trials are kept, finished fits are skipped (their summary.json
@@ -54,7 +55,7 @@ def simulate_cohort(trials_dir: Path, per_population: int, duration_s: float, se
 
 def fit_command(trials_dir: Path, fits_dir: Path, names: list[str], *, modes: str, experiments: str,
                 steps: int | None, jobs: int, extra: list[str], array_parallelism: int = 64,
-                batch: bool = True) -> list[str]:
+                batch: bool = False) -> list[str]:
     """The multirun of the fits: with ``batch``, one job per (mode, experiment) fitting every trial as one
     batch (fit.session=batch; the job's own dir holds no .hydra/, so each trial's dir is the run dir the
     evaluation finds); else one job per trial and condition."""
@@ -108,9 +109,10 @@ def main(argv: list[str] | None = None) -> int:
                     + ", ".join(POPULATIONS))
     ap.add_argument("--array-parallelism", type=int, default=64,
                     help="SLURM launchers: jobs of the array running at once (default 64)")
-    ap.add_argument("--per-trial-jobs", action="store_true",
-                    help="one job per trial and condition (fits/<trial>/<mode>_<experiment>/) instead of one "
-                         "batch of all trials per condition (fits/<mode>_<experiment>/<trial>/)")
+    ap.add_argument("--batch", action="store_true",
+                    help="one job per condition fitting all trials as one batch (fit.session=batch; "
+                         "fits/<mode>_<experiment>/<trial>/) instead of one job per trial and condition "
+                         "(fits/<trial>/<mode>_<experiment>/); measured slower at 500 samples (decisions B4-B5)")
     a = ap.parse_args(argv)
     out = a.out.resolve()
     trials_dir, fits_dir = out / "trials", out / "fits"
@@ -121,11 +123,11 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--populations: unknown {', '.join(bad)} (choose from {', '.join(POPULATIONS)})")
     names = simulate_cohort(trials_dir, a.per_population, a.duration, a.seed, pops)
     cmd = fit_command(trials_dir, fits_dir, names, modes=a.modes, experiments=a.experiments, steps=a.steps,
-                      jobs=a.jobs, extra=extra, array_parallelism=a.array_parallelism, batch=not a.per_trial_jobs)
+                      jobs=a.jobs, extra=extra, array_parallelism=a.array_parallelism, batch=a.batch)
     print("+ " + " ".join(cmd), flush=True)
     fits_rc = subprocess.run(cmd).returncode  # a failed or killed job must not stop the evaluation
     _run([sys.executable, "-m", "pblfusion.evaluate", str(fits_dir), "--out", str(out / "evaluation")])
-    states = jobstate.sweep_states(fits_dir, run_names(names, a.modes, a.experiments, batch=not a.per_trial_jobs))
+    states = jobstate.sweep_states(fits_dir, run_names(names, a.modes, a.experiments, batch=a.batch))
     table = jobstate.format_table(states)
     export.write_text(out / "jobs.md", "# Job states\n\n" + table)
     print(f"\njob states (also in {out / 'jobs.md'}):\n{table}", flush=True)

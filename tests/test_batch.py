@@ -165,3 +165,20 @@ def test_cli_batch_of_two_trials_writes_single_fit_files_and_skips_on_rerun(two_
     p = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert p.returncode == 0 and p.stdout.count("already done") == 2, p.stdout[-2000:]
     assert all(rd.joinpath("summary.json").stat().st_mtime == m for rd, m in summaries.items())
+
+
+def test_study_batch_layout_and_default():
+    """``python -m pblfusion.study`` runs one job per trial and condition by default (decisions B5);
+    ``--batch`` makes one batch job per condition, whose trial dirs are what the job table reads."""
+    from pathlib import Path
+
+    from pblfusion.study import fit_command, run_names
+
+    kw = {"modes": "video,fusion", "experiments": "none,occlusion", "steps": None, "jobs": 2, "extra": []}
+    per_trial = fit_command(Path("/t"), Path("/f"), ["a", "b"], **kw)
+    assert "trial.name=a,b" in per_trial and "fit.session=batch" not in per_trial
+    batched = fit_command(Path("/t"), Path("/f"), ["a", "b"], batch=True, **kw)
+    assert "trial.dirs=[/t/a,/t/b]" in batched and "fit.session=batch" in batched
+    assert "hydra.output_subdir=null" in batched
+    assert run_names(["a"], "video,fusion", "none", batch=True) == ["video_none/a", "fusion_none/a"]
+    assert run_names(["a"], "video,fusion", "none") == ["a/video_none", "a/fusion_none"]
