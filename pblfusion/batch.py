@@ -235,7 +235,7 @@ def run_batch(cfg: FitConfig, trials: Sequence[Trial], dirs: Sequence[Path], bod
     """Fit ``trials`` into ``dirs`` as one batch. Returns one FitResult per trial (None: skipped as
     already done). A trial that fails writes its failed summary.json; :class:`BatchFailed` naming the
     failed trials is raised after the others' outputs are written."""
-    from .fit import CHECKPOINT, Fitter, publish_fit, summary_record
+    from .fit import publish_fit, resumed_fitter, summary_record
     from .session import _done
 
     t0 = time.perf_counter()
@@ -252,17 +252,8 @@ def run_batch(cfg: FitConfig, trials: Sequence[Trial], dirs: Sequence[Path], bod
         d.mkdir(parents=True, exist_ok=True)
         export.write_yaml(d / "config_resolved.yaml",
                           OmegaConf.to_container(OmegaConf.structured(c), resolve=True, enum_to_str=True))
-        f = Fitter(trials[i], c, d, body)
+        f = resumed_fitter(trials[i], c, d, body)
         body = f.body if body is None else body
-        ck = d / CHECKPOINT
-        if ck.exists() and (cfg.fit.resume or cfg.fit.skip_if_done):
-            try:
-                f.load(ck)
-                log.info("resumed %s at step %d", ck, f.step)
-            except preempt.CorruptCheckpoint as e:
-                moved = preempt.quarantine(ck, str(e))
-                f = Fitter(trials[i], c, d, body)
-                f.notes.append(f"{e}; moved aside to {moved.name}, fitted from the beginning")
         fitters.append(f)
     if not fitters:
         return results

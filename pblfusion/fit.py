@@ -571,6 +571,23 @@ def publish_fit(fitter: Fitter, cfg: FitConfig, run_dir: Path, wall: float) -> t
                        f"fit.resume=true") from None
 
 
+
+def resumed_fitter(trial: Trial, cfg: FitConfig, run_dir: Path, body: BodyModel | None) -> Fitter:
+    """A Fitter for ``run_dir``, resumed from its checkpoint.pt when there is one (and fit.resume or
+    fit.skip_if_done): an unusable checkpoint (corrupt, of another trial, or of another model, e.g.
+    written before a parameter was added) is moved aside with its reason and the fit starts over."""
+    fitter = Fitter(trial, cfg, run_dir, body)
+    ck = run_dir / CHECKPOINT
+    if ck.exists() and (cfg.fit.resume or cfg.fit.skip_if_done):
+        try:
+            fitter.load(ck)
+            log.info("resumed %s at step %d", ck, fitter.step)
+        except preempt.CorruptCheckpoint as e:
+            moved = preempt.quarantine(ck, str(e))
+            fitter = Fitter(trial, cfg, run_dir, fitter.body)  # a failed load may have half-filled the model
+            fitter.notes.append(f"{e}; moved aside to {moved.name}, fitted from the beginning")
+    return fitter
+
 def run(cfg: FitConfig, run_dir: str | os.PathLike, body: BodyModel | None = None,
         progress: bool | None = None, resolved_config: dict | None = None) -> FitResult | None:
     """Fit one trial into ``run_dir``. Returns None when the run was already complete (skipped)."""
@@ -594,16 +611,7 @@ def run(cfg: FitConfig, run_dir: str | os.PathLike, body: BodyModel | None = Non
     export.write_yaml(run_dir / "config_resolved.yaml",
                       resolved_config or OmegaConf.to_container(OmegaConf.structured(cfg), resolve=True,
                                                             enum_to_str=True))
-    fitter = Fitter(trial, cfg, run_dir, body)
-    ck = run_dir / CHECKPOINT
-    if ck.exists() and (cfg.fit.resume or cfg.fit.skip_if_done):
-        try:
-            fitter.load(ck)
-            log.info("resumed %s at step %d", ck, fitter.step)
-        except preempt.CorruptCheckpoint as e:
-            moved = preempt.quarantine(ck, str(e))
-            fitter = Fitter(trial, cfg, run_dir, body)  # a failed load may have half-filled the model
-            fitter.notes.append(f"{e}; moved aside to {moved.name}, fitted from the beginning")
+    fitter = resumed_fitter(trial, cfg, run_dir, body)
     try:
         fitter.run(progress=cfg.fit.progress if progress is None else progress)
     except FitError as e:

@@ -15,7 +15,6 @@ import pytest
 import torch
 
 from pblfusion.batch import BatchFitter, run_batch
-from pblfusion.body import BodyModel
 from pblfusion.export import coordinates_frame
 from pblfusion.fit import Fitter
 from pblfusion.trial import load_trial
@@ -25,11 +24,6 @@ from test_fit import make_cfg
 ROOT = Path(__file__).resolve().parents[1]
 FAST = ["fit.steps=40", "fit.samples_per_stream=64", "fit.warmup_steps=10", "fit.progress=false",
         "fit.checkpoint_every=1000", "fit.threads=1", "optim.calib_start=0.5"]
-
-
-@pytest.fixture(scope="module")
-def body():
-    return BodyModel.load()
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,6 @@ from omegaconf import OmegaConf
 from scipy.spatial.transform import Rotation
 
 from pblfusion import losses
-from pblfusion.body import BodyModel
 from pblfusion.config import register
 from pblfusion.fit import Fitter, FitError, run
 from pblfusion.rotations import vee
@@ -32,11 +31,6 @@ def make_cfg(*overrides: str):
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         dcfg = compose("fit", overrides=list(overrides))
     return OmegaConf.to_object(dcfg)
-
-
-@pytest.fixture(scope="module")
-def body():
-    return BodyModel.load()
 
 
 @pytest.fixture(scope="module")

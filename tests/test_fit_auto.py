@@ -8,7 +8,6 @@ from pathlib import Path
 import pytest
 import torch
 
-from pblfusion.body import BodyModel
 from pblfusion.fit import Fitter, FitError
 from pblfusion.trial import load_trial
 
@@ -17,11 +16,6 @@ from test_fit import make_cfg
 AUTO = ["fit.steps=auto", "fit.auto.length=60", "fit.max_steps=400", "fit.auto.tol=0.05",
         "fit.auto.window=20", "fit.auto.check_every=10", "fit.auto.ema_steps=10", "fit.auto.patience=2",
         "fit.samples_per_stream=128", "fit.warmup_steps=40", "fit.progress=false", "fit.checkpoint_every=1000"]
-
-
-@pytest.fixture(scope="module")
-def body():
-    return BodyModel.load()
 
 
 @pytest.fixture(scope="module")

@@ -12,15 +12,9 @@ import pytest
 import torch
 import yaml
 
-from pblfusion.body import BodyModel
 from pblfusion.body.names import COORDINATE_NAMES, TRANSLATION_COORDINATES
 from pblfusion.outputs.gait import write_gait
 from pblfusion.simulate import simulate_trial
-
-
-@pytest.fixture(scope="module")
-def body():
-    return BodyModel.load()
 
 
 @pytest.fixture(scope="module", params=["typical", "stroke"])

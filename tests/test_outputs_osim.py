@@ -13,7 +13,6 @@ import pytest
 import yaml
 from scipy.spatial.transform import Rotation
 
-from pblfusion.body import BodyModel
 from pblfusion.body.names import COORDINATE_NAMES, KEYPOINT_NAMES, SEGMENT_NAMES, TRANSLATION_COORDINATES
 from pblfusion.fit import SAMPLE_TRIAL
 from pblfusion.outputs import write_fit_outputs
@@ -21,11 +20,6 @@ from pblfusion.outputs.frames import n_to_G
 from pblfusion.trial import load_trial
 
 DROP = 1.43  # m: the fit's world origin is the camera, not the floor
-
-
-@pytest.fixture(scope="module")
-def body():
-    return BodyModel.load()
 
 
 @pytest.fixture(scope="module")

@@ -17,9 +17,9 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from pblfusion import preempt
-from pblfusion.body import BodyModel
 from pblfusion.config import register
 from pblfusion.fit import Fitter, run
+from pblfusion.trial import load_trial
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST = ["fit.steps=40", "fit.samples_per_stream=64", "fit.warmup_steps=10", "fit.progress=false",
@@ -30,11 +30,6 @@ def make_cfg(*overrides: str):
     register()
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         return OmegaConf.to_object(compose("fit", overrides=list(overrides)))
-
-
-@pytest.fixture(scope="module")
-def body():
-    return BodyModel.load()
 
 
 @pytest.fixture(scope="module")
@@ -161,7 +156,7 @@ def test_killed_fit_resumes_from_periodic_checkpoint(trial_dir, body, reference,
     assert max_diff(pd.read_csv(tmp_path / "run" / "kinematics.csv"), reference) <= 1e-6
 
 
-@pytest.mark.parametrize("damage", ["truncated", "foreign_object", "missing_fields"])
+@pytest.mark.parametrize("damage", ["truncated", "foreign_object", "missing_fields", "older_model"])
 def test_bad_checkpoint_is_moved_aside_with_a_message(damage, trial_dir, body, reference, tmp_path, caplog):
     rd = tmp_path / "run"
     rd.mkdir()
@@ -171,6 +166,10 @@ def test_bad_checkpoint_is_moved_aside_with_a_message(damage, trial_dir, body, r
         ck.write_bytes(ck.read_bytes()[:200])
     elif damage == "foreign_object":  # an arbitrary class: the weights-only unpickler refuses it
         torch.save({"step": 3, "payload": Path("/tmp")}, ck)
+    elif damage == "older_model":  # a sound checkpoint of this trial from before trajectory.offset (S1)
+        st = Fitter(load_trial(trial_dir), make_cfg(*FAST, f"trial.dir={trial_dir}"), rd, body).state()
+        del st["model"]["trajectory.offset"]
+        torch.save(st, ck)
     else:
         torch.save({"step": 3}, ck)
     with caplog.at_level(logging.WARNING, logger="pblfusion.preempt"):
@@ -179,7 +178,7 @@ def test_bad_checkpoint_is_moved_aside_with_a_message(damage, trial_dir, body, r
     msg = caplog.text
     assert str(ck) in msg and "moved aside to checkpoint.pt.corrupt" in msg
     assert {"truncated": "unreadable", "foreign_object": "unreadable",
-            "missing_fields": "missing"}[damage] in msg
+            "missing_fields": "missing", "older_model": "does not match this fit's model"}[damage] in msg
     assert any("moved aside" in n for n in res.notes)
     assert max_diff(pd.read_csv(rd / "kinematics.csv"), reference) <= 1e-6  # fitted from the beginning
 

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
-from pblfusion.body import BodyModel
 from pblfusion.body.names import COORDINATE_NAMES, KEYPOINT_NAMES, KEYPOINT_SEGMENT, SEGMENT_NAMES
 from pblfusion.sim.realism import delayed_points, detection_delay, phone_attitude_error
 from pblfusion.sim.signals import expmap
@@ -22,11 +21,6 @@ SEG = {n: i for i, n in enumerate(SEGMENT_NAMES)}
 REALISM_KEYS = ("joint_centre_sd_m", "segment_length_sd", "knee_varus_deg", "knee_tibial_rotation_deg",
                 "marker_bias_m", "home_tilt_drift_deg", "phone_attitude_bias_deg", "phone_attitude_drift_deg",
                 "sensor_slip_deg", "blur_exposure_s", "rolling_shutter_s")
-
-
-@pytest.fixture(scope="module")
-def body():
-    return BodyModel.load()
 
 
 def _scene(body, seed=3, **real):

@@ -28,7 +28,6 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pblfusion.body import BodyModel
 from pblfusion.fit import run
 from pblfusion.simulate import simulate_trial
 
@@ -51,11 +50,6 @@ def _fit(trial: Path, rd: Path, body, steps: int, warmup: int, *extra: str) -> d
         met = json.loads((rd / "metrics.json").read_text())["whole"]
         out["knee"] = {k: v["mae_ma_deg"] for k, v in met.items() if k.startswith("knee_angle")}
     return out
-
-
-@pytest.fixture(scope="module")
-def body():
-    return BodyModel.load()
 
 
 @pytest.fixture(scope="module")

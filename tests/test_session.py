@@ -12,7 +12,6 @@ import pytest
 import torch
 import yaml
 
-from pblfusion.body import BodyModel
 from pblfusion.config import SessionFit
 from pblfusion.rotations import rotvec_to_matrix
 from pblfusion.session import JointFitter, group_trials, run_trials, sensor_sets, solve_shared_rotation
@@ -22,11 +21,6 @@ from test_fit import make_cfg
 
 FAST = ["fit.steps=30", "fit.samples_per_stream=64", "fit.warmup_steps=10", "fit.progress=false",
         "fit.checkpoint_every=30", "fit.threads=1", "optim.calib_start=0.5"]
-
-
-@pytest.fixture(scope="module")
-def body():
-    return BodyModel.load()
 
 
 @pytest.fixture(scope="module")

@@ -3,13 +3,7 @@
 import pytest
 import torch
 
-from pblfusion.body import BodyModel
 from pblfusion.trajectory import N_RAW, PoseHead, build_trajectory
-
-
-@pytest.fixture(scope="module")
-def body():
-    return BodyModel.load()
 
 
 @pytest.fixture
