@@ -15,7 +15,7 @@ from pblfusion.export import write_json
 from pblfusion.fit import SAMPLE_TRIAL
 from pblfusion.outputs.render import RunData, main, render_mp4
 
-from test_outputs_osim import body, run, truth  # noqa: F401  (module fixtures: a run dir from the sample truth)
+from test_outputs_osim import run, truth  # noqa: F401  (module fixtures: a run dir from the sample truth; body: conftest)
 
 
 def _decode(path):

@@ -13,7 +13,7 @@ import pytest
 from pblfusion.export import write_json
 from pblfusion.outputs.report import build_report, write_report
 
-from test_outputs_osim import body, run, truth  # noqa: F401  (module fixtures: a run dir from the sample truth)
+from test_outputs_osim import run, truth  # noqa: F401  (module fixtures: a run dir from the sample truth; body: conftest)
 
 
 def _chromium() -> str:
