@@ -571,7 +571,6 @@ def publish_fit(fitter: Fitter, cfg: FitConfig, run_dir: Path, wall: float) -> t
                        f"fit.resume=true") from None
 
 
-
 def resumed_fitter(trial: Trial, cfg: FitConfig, run_dir: Path, body: BodyModel | None) -> Fitter:
     """A Fitter for ``run_dir``, resumed from its checkpoint.pt when there is one (and fit.resume or
     fit.skip_if_done): an unusable checkpoint (corrupt, of another trial, or of another model, e.g.
@@ -587,6 +586,7 @@ def resumed_fitter(trial: Trial, cfg: FitConfig, run_dir: Path, body: BodyModel 
             fitter = Fitter(trial, cfg, run_dir, fitter.body)  # a failed load may have half-filled the model
             fitter.notes.append(f"{e}; moved aside to {moved.name}, fitted from the beginning")
     return fitter
+
 
 def run(cfg: FitConfig, run_dir: str | os.PathLike, body: BodyModel | None = None,
         progress: bool | None = None, resolved_config: dict | None = None) -> FitResult | None:

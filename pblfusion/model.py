@@ -232,17 +232,15 @@ class FusionModel(nn.Module):
                 continue
             imu_keys, which, sizes = p.imu_keys, p.which, p.sizes
             R_all, w_all = p.imu.result
-            col = torch.tensor([p.imu.segments.index(s) for s in self.imu_segments])[which]
-            rows = torch.arange(len(which))
             if not rates:
-                R_nb = R_all[rows, col]
+                R_nb = self._own_segment(R_all, p.imu.segments, which)
                 for key, R_model in zip(imu_keys, R_nb.split(sizes)):
                     tp = plan.t_phone[key]
                     meas = self.imu_attitude_from_sensor(torch.full((len(tp),), key.imu, dtype=torch.long),
                                                          tp.clamp(d.t0, d.t1), d.imus[key.imu].R_nps[samples[key]])
                     out[key] = StreamPrediction(R_model, measured=meas, inside=(tp >= d.t0) & (tp <= d.t1))
             else:
-                w = predict_imu_gyro(w_all[rows, col], self.calib.R_sb()[which])
+                w = predict_imu_gyro(self._own_segment(w_all, p.imu.segments, which), self.calib.R_sb()[which])
                 for key, w_hat in zip(imu_keys, w.split(sizes)):
                     tp = plan.t_phone[key]
                     out[key] = StreamPrediction(w_hat, inside=(tp >= d.t0) & (tp <= d.t1))
@@ -266,15 +264,18 @@ class FusionModel(nn.Module):
         """Model R_nb (N, 3, 3) of each row's IMU segment. q: (N, 40); imu: (N,) long IMU index."""
         segs = tuple(dict.fromkeys(self.imu_segments))
         R, _ = self.body.segment_kinematics(q, segs, None, self.scale())
-        col = torch.tensor([segs.index(s) for s in self.imu_segments])[imu]
-        return R[torch.arange(len(imu)), col]
+        return self._own_segment(R, segs, imu)
 
     def imu_gyros_from_q(self, q: Tensor, qd: Tensor, imu: Tensor) -> Tensor:
         """Predicted gyro w_s = R_sb w_b (N, 3) rad/s of each row's IMU (paper eq. 6)."""
         segs = tuple(dict.fromkeys(self.imu_segments))
         _, w = self.body.segment_kinematics(q, segs, qd, self.scale())
+        return predict_imu_gyro(self._own_segment(w, segs, imu), self.calib.R_sb()[imu])
+
+    def _own_segment(self, X: Tensor, segs: tuple[str, ...], imu: Tensor) -> Tensor:
+        """Each row's own IMU segment of a per-segment result X (N, len(segs), ...) -> (N, ...)."""
         col = torch.tensor([segs.index(s) for s in self.imu_segments])[imu]
-        return predict_imu_gyro(w[torch.arange(len(imu)), col], self.calib.R_sb()[imu])
+        return X[torch.arange(len(imu)), col]
 
     def imu_attitude_from_sensor(self, imu: Tensor, t_phone: Tensor, R_nps: Tensor) -> Tensor:
         """The sensor's reading mapped onto its segment in {n}: R_nn'(t) R_n's R_sb (paper eq. 4)."""
