@@ -309,23 +309,36 @@ def search_offset_by_orientation(R_grid: list[np.ndarray], t_grid: np.ndarray,
     the initial value (a 0.1 s trial must not report the search bound).
     """
     dt = (t_grid[-1] - t_grid[0]) / (len(t_grid) - 1)
-    picked, need = [], []
+    picked = []
     for t_imu, R_meas in streams:
         pick = np.linspace(0, len(t_imu) - 1, min(len(t_imu), max_samples)).astype(int)
         picked.append((t_imu[pick], R_meas[pick]))
-        need.append(_min_inside(t_imu[pick], t_grid, 10) if len(pick) else 10)
     lo = min((t_grid[0] - t[-1] for t, _ in picked if len(t)), default=math.inf)
     hi = max((t_grid[-1] - t[0] for t, _ in picked if len(t)), default=-math.inf)
     lags = _lag_grid(initial_s, bound_s, step_s, lo, hi)
 
+    def usable(m: int, lag: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mask of IMU m's picked samples that land inside the model's span, where the video shows the
+        segment, at ``lag`` (a scalar, or an (L, 1) array of lags), and their grid indices."""
+        tp = picked[m][0] + lag
+        inside = (tp >= t_grid[0]) & (tp <= t_grid[-1])
+        g = np.clip(np.round((tp - t_grid[0]) / dt).astype(int), 0, len(t_grid) - 1)
+        if visible is not None:
+            inside &= visible[m][g]
+        return inside, g
+
+    # a lag is scored for an IMU when it has half the usable samples of that IMU's best lag (a lag where
+    # the streams barely touch matches spuriously well on a sliver). "Usable" includes the visibility:
+    # with the segment occluded for half the trial, half the samples is all any lag can have (a bound on
+    # the raw overlap alone left one IMU below it at almost every lag: 180 deg / 530 ms errors, measured)
+    probe = lags[np.linspace(0, len(lags) - 1, min(len(lags), MAX_OFFSET_LAGS)).astype(int)] if len(lags) else lags
+    need = [max(10, int(0.5 * usable(m, probe[:, None])[0].sum(1).max())) if len(probe) and len(t) else 10
+            for m, (t, _) in enumerate(picked)]
+
     def score(lag: float) -> float:
         total, valid = 0.0, False
         for m, (R_mod, (t_imu, R_meas)) in enumerate(zip(R_grid, picked)):
-            tp = t_imu + lag
-            inside = (tp >= t_grid[0]) & (tp <= t_grid[-1])
-            g = np.clip(np.round((tp - t_grid[0]) / dt).astype(int), 0, len(t_grid) - 1)
-            if visible is not None:
-                inside &= visible[m][g]
+            inside, g = usable(m, lag)
             if inside.sum() < need[m]:
                 total += 1e6
                 continue

@@ -347,3 +347,24 @@ def test_yaml_long_string_repeated_by_aliases(tmp_path):
     text = "x" * 500_000  # 0.5 MB once; 100 aliases would expand to 50 MB
     d = edit_manifest(make_trial(tmp_path), lambda s: f"big: &big {text}\nmany: [{', '.join(['*big'] * 100)}]\n" + s)
     problem(refused(d), "trial.yaml", "once aliases")
+
+
+def test_orientation_offset_search_when_the_segment_is_occluded_for_half_the_trial():
+    """Occluded frames carry no information and are left out of the match; the lag where the most
+    usable samples remain must still be scored. (A bound of half the raw overlap left the IMU below it
+    at every lag once half the trial was occluded: the search returned its initial value, or any lag
+    that happened to reach the bound — 180 deg / 530 ms errors on the study cohort.)"""
+    from scipy.spatial.transform import Rotation
+
+    from pblfusion import sensors
+    t_grid = np.linspace(0, 10, 2001)
+    rot = lambda t: Rotation.from_rotvec(np.stack([0.6 * np.sin(2 * np.pi * 0.9 * t), 0.4 * np.sin(  # noqa: E731
+        2 * np.pi * 0.5 * t + 1), 0.3 * np.cos(2 * np.pi * 1.3 * t)], 1)).as_matrix()
+    delta = -0.22
+    t_imu = np.linspace(0, 10, 1000) - delta          # the IMU records exactly as long as the video
+    visible = (t_grid < 2.5) | (t_grid > 8.0)         # the segment occluded in [2.5, 8] s: 45 % seen
+    best, lags, score = sensors.search_offset_by_orientation(
+        [rot(t_grid)] * 2, t_grid, [(t_imu, rot(t_imu + delta))] * 2, 0.0, 0.5, n_heading=36,
+        visible=[visible, visible])
+    assert abs(best - delta) < 0.011
+    assert np.sqrt(score.min()) < 1.0 and np.isfinite(score).all()
