@@ -8,6 +8,7 @@ manifest, runs :func:`pblfusion.trial.load_trial` on the staged copy, and only t
 """
 from __future__ import annotations
 
+import argparse
 import copy
 import os
 import shutil
@@ -20,6 +21,15 @@ import yaml
 
 from pblfusion.trial import Trial, load_trial
 from pblfusion.trial.constants import FORMAT, MANIFEST_FILE
+
+
+def pixel_pair(s: str) -> tuple[float, float]:
+    """argparse type of an ``X,Y`` pixel position (e.g. ``--person 540,960``)."""
+    try:
+        x, y = (float(v) for v in s.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y pixels, got {s!r}") from None
+    return x, y
 
 
 def _link_or_copy(src: str, dst: str) -> None:

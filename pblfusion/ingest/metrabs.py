@@ -23,6 +23,7 @@ from typing import Sequence
 import numpy as np
 
 from pblfusion.body.names import KEYPOINT_NAMES, KEYPOINT_SET
+from pblfusion.ingest.common import pixel_pair
 from pblfusion.trial import TrialError, VideoKeypoints, write_trial
 
 #: identity gate for the subject's 3D root: GATE_BASE_M + GATE_SPEED_M_S * (time since last seen),
@@ -147,14 +148,6 @@ def to_video_keypoints(arrays: dict[str, np.ndarray], idx: np.ndarray) -> VideoK
     return VideoKeypoints(time=arrays["time"], keypoints_3d=k3, keypoints_2d=k2, confidence=conf, names=names)
 
 
-def _pair(s: str) -> tuple[float, float]:
-    try:
-        x, y = (float(v) for v in s.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected X,Y pixels, got {s!r}") from None
-    return x, y
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     import yaml
 
@@ -167,7 +160,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                             " -> video_keypoints.npz (bml_movi_87) + camera in TRIAL_DIR.")
     p.add_argument("results", type=Path)
     p.add_argument("--out", type=Path, required=True, help="trial directory (created or updated)")
-    p.add_argument("--person", type=_pair, default=None, metavar="X,Y",
+    p.add_argument("--person", type=pixel_pair, default=None, metavar="X,Y",
                    help="the subject: the box nearest this pixel in its first frame (default: largest box)")
     p.add_argument("--width", type=int, default=None, help="image width, px (default: TRIAL_DIR's camera)")
     p.add_argument("--height", type=int, default=None, help="image height, px")

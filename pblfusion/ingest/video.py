@@ -23,6 +23,7 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
+from pblfusion.ingest.common import pixel_pair
 from pblfusion.trial import Camera, TrialError, VideoKeypoints, write_trial
 
 #: Horizontal field of view assumed for a phone's main camera held in landscape (across the long image
@@ -237,14 +238,6 @@ def write_video_trial(out: Path, video: VideoKeypoints, camera: Camera, source: 
     return update_trial(out, manifest, write)
 
 
-def _pair(s: str) -> tuple[float, float]:
-    try:
-        x, y = (float(v) for v in s.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected X,Y pixels, got {s!r}") from None
-    return x, y
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m pblfusion.ingest video",
                                 description="Video file -> video_keypoints.npz (MediaPipe Pose, "
@@ -253,7 +246,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True, help="trial directory (created or updated)")
     p.add_argument("--start", type=float, default=None, help="first second to keep (file timeline)")
     p.add_argument("--end", type=float, default=None, help="last second to keep (file timeline)")
-    p.add_argument("--person", type=_pair, default=None, metavar="X,Y",
+    p.add_argument("--person", type=pixel_pair, default=None, metavar="X,Y",
                    help="follow the person nearest this pixel (upright image) at --start; "
                         "default: the most prominent person")
     p.add_argument("--static-camera", action="store_true", help="the camera did not rotate (camera.static)")

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -16,7 +15,7 @@ import yaml
 from pblfusion.body.names import (
     COORDINATE_NAMES,
 )
-from pblfusion.export import umask_mode
+from pblfusion.export import atomic_write
 from pblfusion.plain import plain
 from pblfusion.trial.checker import Checker, fmt_number
 from pblfusion.trial.constants import (
@@ -85,17 +84,12 @@ def write_calibration(path: str | os.PathLike, calibration: Mapping[str, Any]) -
     problems = validate_calibration(doc, path.name)
     if problems:
         raise TrialError(path.parent, problems)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
+
+    def dump(tmp: Path) -> None:
+        with open(tmp, "w", encoding="utf-8") as f:
             yaml.safe_dump(doc, f, sort_keys=False, default_flow_style=None)
-        os.chmod(tmp, umask_mode())  # mkstemp creates 0600
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+
+    return atomic_write(path, dump)
 
 
 def load_ground_truth(path: str | os.PathLike) -> GroundTruth:
