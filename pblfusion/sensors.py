@@ -368,9 +368,10 @@ def solve_sensor_rotation(R_nb: np.ndarray, R_nps: np.ndarray, n_heading: int = 
     c, s = np.cos(psi), np.sin(psi)
     Rz = np.zeros((n_heading, 3, 3))
     Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
-    # M(psi) = sum_t R_n's^T Rz^T R_nb = sum_t R_n's(t)^T Rz(psi)^T R_nb(t)
-    # linear in Rz: precompute the 9 products
-    M = np.einsum("tji,pkj,tkl->pil", R_nps, Rz, R_nb)
+    # M(psi) = sum_t R_n's(t)^T Rz(psi)^T R_nb(t) is linear in Rz: the sum over t once (81 numbers),
+    # then one small contraction per psi (the three-operand einsum summed over t for every psi: ~50x slower)
+    N = np.einsum("tji,tkl->jkil", R_nps, R_nb)
+    M = np.einsum("pkj,jkil->pil", Rz, N)
     U, S, Vt = np.linalg.svd(M)
     d = np.sign(np.linalg.det(U @ Vt))
     score = S[:, 0] + S[:, 1] + d * S[:, 2]
