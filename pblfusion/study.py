@@ -40,13 +40,20 @@ def _run(cmd: list[str]) -> None:
 
 
 def simulate_cohort(trials_dir: Path, per_population: int, duration_s: float, seed: int,
-                    populations=POPULATIONS) -> list[str]:
-    names = []
-    for pop in populations:
+                    populations=POPULATIONS, jobs: int = 1) -> list[str]:
+    """Simulate each population's trials (one process per population, ``jobs`` at once; trials that
+    exist are kept) and return the names of every trial in ``trials_dir``."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def one(pop: str) -> None:
         first = POPULATIONS.index(pop) * per_population
         _run([sys.executable, "-m", "pblfusion.simulate", f"out={trials_dir}", f"n_trials={per_population}",
               f"first_index={first}", f"sim/population={pop}", f"duration_s={duration_s}", f"seed={seed}",
               f"hydra.run.dir={trials_dir}/.simulate/{pop}"])
+
+    with ThreadPoolExecutor(max_workers=max(jobs, 1)) as pool:
+        list(pool.map(one, populations))  # re-raises the first failure
+    names = []
     for d in sorted(trials_dir.iterdir()):
         if (d / "trial.yaml").exists():
             names.append(d.name)
@@ -121,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     bad = [p for p in pops if p not in POPULATIONS]
     if bad:
         ap.error(f"--populations: unknown {', '.join(bad)} (choose from {', '.join(POPULATIONS)})")
-    names = simulate_cohort(trials_dir, a.per_population, a.duration, a.seed, pops)
+    names = simulate_cohort(trials_dir, a.per_population, a.duration, a.seed, pops, jobs=a.jobs)
     cmd = fit_command(trials_dir, fits_dir, names, modes=a.modes, experiments=a.experiments, steps=a.steps,
                       jobs=a.jobs, extra=extra, array_parallelism=a.array_parallelism, batch=a.batch)
     print("+ " + " ".join(cmd), flush=True)
