@@ -189,12 +189,15 @@ class FusionModel(nn.Module):
             if not any(g.values()):
                 continue
             cat = lambda rows: torch.cat([t for _, t in rows]) if rows else d.t_video[:0]
-            q, qd, R, w_c = traj.evaluate(cat(g["camera"]), cat(g["both"]), cat(g["coords"]), rates=rates)
             cam_keys = [k for k, _ in g["camera"] + g["both"]]
+            # the rated pass's camera rows are the phone gyro's: w_c only, no R_nc
+            need_R = not rates or any(k.kind is not StreamKind.PHONE_GYRO for k in cam_keys)
+            q, qd, R, w_c = traj.evaluate(cat(g["camera"]), cat(g["both"]), cat(g["coords"]), rates=rates,
+                                          camera_rotation=need_R)
             q_keys = [k for k, _ in g["both"] + g["coords"]]
             cam_sizes = [len(t) for _, t in g["camera"] + g["both"]]
             q_sizes = [len(t) for _, t in g["both"] + g["coords"]]
-            Rs = dict(zip(cam_keys, R.split(cam_sizes)))
+            Rs = dict(zip(cam_keys, R.split(cam_sizes))) if R is not None else {}
             qs = dict(zip(q_keys, q.split(q_sizes)))
             ws = dict(zip(cam_keys, w_c.split(cam_sizes))) if rates else {}
             p = _Pass(cam_keys, Rs, ws)

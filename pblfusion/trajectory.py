@@ -84,10 +84,14 @@ class PoseHead(nn.Module):
     def camera_with_rate(self, u: Tensor, du: Tensor) -> tuple[Tensor, Tensor]:
         """R_nc (..., 3, 3) and the camera's angular velocity in camera axes w_c = J_r(u_cam) du_cam
         (..., 3) (the second half of :meth:`with_rate`; w_c is what the phone gyro measures)."""
+        return self.R_nc0 @ rotvec_to_matrix(self._camera_u(u)), self.camera_rate(u, du)
+
+    def camera_rate(self, u: Tensor, du: Tensor) -> Tensor:
+        """The camera's angular velocity in camera axes w_c = J_r(u_cam) du_cam (..., 3) alone."""
         v, dv = self._camera_u(u), du[..., N_COORD:]
         if self.camera_rotvec is not None:
             dv = torch.zeros_like(v)
-        return self.R_nc0 @ rotvec_to_matrix(v), (right_jacobian(v) @ dv[..., None])[..., 0]
+        return (right_jacobian(v) @ dv[..., None])[..., 0]
 
     def _camera_u(self, u: Tensor) -> Tensor:
         if self.camera_rotvec is None:
@@ -134,8 +138,8 @@ class Trajectory(nn.Module, abc.ABC):
         return self.head.with_rate(u, du)
 
 
-    def evaluate(self, t_camera: Tensor, t_both: Tensor, t_coords: Tensor, rates: bool = False
-                 ) -> tuple[Tensor, Tensor | None, Tensor, Tensor | None]:
+    def evaluate(self, t_camera: Tensor, t_both: Tensor, t_coords: Tensor, rates: bool = False,
+                 camera_rotation: bool = True) -> tuple[Tensor, Tensor | None, Tensor | None, Tensor | None]:
         """One evaluation of the raw outputs at three sets of times, then each part of the head only
         where it is needed: the camera at ``t_camera`` and ``t_both``, the coordinates at ``t_both``
         and ``t_coords`` (the IMU streams need no camera, the phone streams no coordinates).
@@ -143,7 +147,8 @@ class Trajectory(nn.Module, abc.ABC):
         Returns q (nb + nq, 40) and, with ``rates``, qdot; R_nc (nc + nb, 3, 3) and, with ``rates``, the
         camera's angular velocity w_c (nc + nb, 3) in camera axes (not dR_nc/dt). Rows: q over
         [t_both, t_coords], the camera over [t_camera, t_both]. Same numbers per row as
-        :meth:`forward` / :meth:`with_rates`.
+        :meth:`forward` / :meth:`with_rates`. ``camera_rotation=False`` (with ``rates``): R_nc is not
+        computed (None), only w_c (the phone gyro needs no rotation).
         """
         nc, nb = len(t_camera), len(t_both)
         t = torch.cat([t_camera, t_both, t_coords])
@@ -152,6 +157,8 @@ class Trajectory(nn.Module, abc.ABC):
             return self.head.coordinates(u[nc:]), None, self.head.camera(u[:nc + nb]), None
         u, du = self.raw_with_rate(t)
         q, qd = self.head.coordinates_with_rate(u[nc:], du[nc:])
+        if not camera_rotation:
+            return q, qd, None, self.head.camera_rate(u[:nc + nb], du[:nc + nb])
         R, w_c = self.head.camera_with_rate(u[:nc + nb], du[:nc + nb])
         return q, qd, R, w_c
 
