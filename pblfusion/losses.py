@@ -56,26 +56,47 @@ def video_residuals(p_model_n: Tensor, R_nc: Tensor, p_det_c: Tensor, x_det: Ten
     keypoint residual (cm, :func:`keypoint_residual_cm`) is rotation invariant, so it is taken in camera
     axes, ||centre(R_nc^T p_model) - centre(p_det)|| (centring commutes with rotation), and the
     reprojection (px, :func:`reprojection_residual_px`) projects the same R_nc^T p_model. Same numbers
-    as the two functions; one (K, 3) @ (3, 3) product per frame instead of two. Returns (r3, r2), (N, K)."""
-    w = valid.to(p_model_n.dtype)
-    p_c = p_model_n @ R_nc  # row vectors: (R_nc^T p)^T = p^T R_nc
-    r3 = 100.0 * safe_norm(centre(p_c, w) - centre(p_det_c, w))
-    return r3, safe_norm(project(p_c, **camera) - x_det)
+    as the two functions. Returns (r3, r2), (N, K) (transposed views).
+
+    Computed batch-last, (K, 3, N): the rotation is one broadcast multiply + sum over contiguous rows of
+    N numbers instead of N (K, 3) @ (3, 3) products, and every coordinate is a contiguous row (the
+    kernel's keypoints are a (N, K, 3) view of a (K, 3, N) buffer, so the permute below is free)."""
+    w = valid.to(p_model_n.dtype).T                                       # (K, N)
+    cnt = w.sum(0).clamp_min(1)                                           # (N,)
+    P, Rb = p_model_n.permute(1, 2, 0), R_nc.permute(1, 2, 0)             # (K, 3, N) [k, i, n], (3, 3, N) [i, j, n]
+    p_c = (P[:, :, None] * Rb[None]).sum(1)                               # (K, 3, N): sum_i p_i R_ij = R^T p
+
+    def centred(X: Tensor) -> Tensor:                                     # (K, 3, N), weighted mean over K
+        return X - (w[:, None] * X).sum(0) / cnt
+
+    r3 = 100.0 * safe_norm(centred(p_c) - centred(p_det_c.permute(1, 2, 0)), dim=1)
+    uv = _project_rows(p_c[:, 0], p_c[:, 1], p_c[:, 2], **camera)
+    xd = x_det.permute(2, 1, 0)                                           # (2, K, N)
+    du, dv = uv[0] - xd[0], uv[1] - xd[1]
+    r2 = torch.sqrt(torch.clamp(du * du + dv * dv, min=1e-24))            # safe_norm of (du, dv)
+    return r3.T, r2.T
 
 
 def project(p_c: Tensor, fx: float, fy: float, cx: float, cy: float,
             distortion: Tensor | None = None, min_depth: float = 0.05) -> Tensor:
     """Pinhole projection with OpenCV distortion k1 k2 p1 p2 k3: (..., 3) camera frame -> (..., 2) px.
     Depth is clamped at ``min_depth`` so points behind the camera give large, finite residuals."""
-    z = p_c[..., 2].clamp_min(min_depth)
-    x, y = p_c[..., 0] / z, p_c[..., 1] / z
+    u, v = _project_rows(p_c[..., 0], p_c[..., 1], p_c[..., 2], fx, fy, cx, cy, distortion, min_depth)
+    return torch.stack([u, v], dim=-1)
+
+
+def _project_rows(X: Tensor, Y: Tensor, Z: Tensor, fx: float, fy: float, cx: float, cy: float,
+                  distortion: Tensor | None = None, min_depth: float = 0.05) -> tuple[Tensor, Tensor]:
+    """:func:`project` of camera-frame coordinates given as separate tensors (any one shape): (u, v) px."""
+    z = Z.clamp_min(min_depth)
+    x, y = X / z, Y / z
     if distortion is not None and bool((distortion != 0).any()):
         k1, k2, p1, p2, k3 = distortion.unbind(-1)
         r2 = x * x + y * y
         rad = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
         x, y = (x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
                 y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)
-    return torch.stack([fx * x + cx, fy * y + cy], dim=-1)
+    return fx * x + cx, fy * y + cy
 
 
 def reprojection_residual_px(p_model_n: Tensor, R_nc: Tensor, x_det: Tensor, camera: dict) -> Tensor:

@@ -168,7 +168,9 @@ def forward_kinematics(tree: Tree, q: Tensor, qdot: Tensor | None = None,
                         torch.cat([site_pos, torch.ones_like(site_pos[:, :1])], dim=-1))
         T = torch.cat([R_s, p_s[:, None]], dim=1)                         # (3, 4, S, B)
         X = T.permute(2, 1, 0, 3).reshape(S * 4, 3 * Bsz)
-        keypoints = (M.reshape(K, S * 4) @ X).view(K, 3, Bsz).permute(2, 0, 1).contiguous()
+        # (B, K, 3) as a view of the (K, 3, B) product: consumers that work batch-last
+        # (losses.video_residuals) permute it back for free; .contiguous() where a copy is needed
+        keypoints = (M.reshape(K, S * 4) @ X).view(K, 3, Bsz).permute(2, 0, 1)
     else:
         keypoints = take(p_nb, 1, ss) + mv3(take(R_nb, 1, ss), site_pos)
     return keypoints, R_nb, p_nb, w_b
