@@ -58,13 +58,15 @@ def video_residuals(p_model_n: Tensor, R_nc: Tensor, p_det_c: Tensor, x_det: Ten
     reprojection (px, :func:`reprojection_residual_px`) projects the same R_nc^T p_model. Same numbers
     as the two functions. Returns (r3, r2), (N, K) (transposed views).
 
-    Computed batch-last, (K, 3, N): the rotation is one broadcast multiply + sum over contiguous rows of
+    Computed batch-last, (K, 3, N): the rotation is three broadcast multiplies over contiguous rows of
     N numbers instead of N (K, 3) @ (3, 3) products, and every coordinate is a contiguous row (the
     kernel's keypoints are a (N, K, 3) view of a (K, 3, N) buffer, so the permute below is free)."""
     w = valid.to(p_model_n.dtype).T                                       # (K, N)
     cnt = w.sum(0).clamp_min(1)                                           # (N,)
-    P, Rb = p_model_n.permute(1, 2, 0), R_nc.permute(1, 2, 0)             # (K, 3, N) [k, i, n], (3, 3, N) [i, j, n]
-    p_c = (P[:, :, None] * Rb[None]).sum(1)                               # (K, 3, N): sum_i p_i R_ij = R^T p
+    P, Rb = p_model_n.permute(1, 2, 0), R_nc.permute(1, 2, 0).contiguous()  # (K, 3, N) [k, i, n], (3, 3, N) [i, j, n]
+    # sum_i p_i R_ij = R^T p, unrolled over i (each term (K, 1, N) * (3, N)): fw + bw 1.4x faster than
+    # one (K, 3, 3, N) broadcast product and sum
+    p_c = P[:, 0, None] * Rb[0] + P[:, 1, None] * Rb[1] + P[:, 2, None] * Rb[2]   # (K, 3, N)
 
     def centred(X: Tensor) -> Tensor:                                     # (K, 3, N), weighted mean over K
         return X - (w[:, None] * X).sum(0) / cnt
