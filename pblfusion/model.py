@@ -237,6 +237,7 @@ class FusionModel(nn.Module):
             sizes = [len(c.q) for c in imus]
             for c, R, w in zip(imus, R_all.split(sizes), w_all.split(sizes)):
                 c.result = (R, w if c.qd is not None else None)
+        R_sb = None
         for rates, p in plan.passes.items():
             for key in p.cam_keys:
                 if key.kind is StreamKind.VIDEO:
@@ -252,15 +253,19 @@ class FusionModel(nn.Module):
                 continue
             imu_keys, which, sizes = p.imu_keys, p.which, p.sizes
             R_all, w_all = p.imu.result
+            if R_sb is None:
+                R_sb = self.calib.R_sb()  # once for both passes
             if not rates:
                 R_nb = self._own_segment(R_all, p.imu.segments, which)
-                for key, R_model in zip(imu_keys, R_nb.split(sizes)):
+                # every IMU's readings mapped onto its segment in one call (rows in imu_keys' order)
+                tp_all = torch.cat([plan.t_phone[k] for k in imu_keys])
+                R_nps = torch.cat([d.imus[k.imu].R_nps[samples[k]] for k in imu_keys])
+                meas = self.imu_attitude_from_sensor(which, tp_all.clamp(d.t0, d.t1), R_nps, R_sb)
+                for key, R_model, m in zip(imu_keys, R_nb.split(sizes), meas.split(sizes)):
                     tp = plan.t_phone[key]
-                    meas = self.imu_attitude_from_sensor(torch.full((len(tp),), key.imu, dtype=torch.long),
-                                                         tp.clamp(d.t0, d.t1), d.imus[key.imu].R_nps[samples[key]])
-                    out[key] = StreamPrediction(R_model, measured=meas, inside=(tp >= d.t0) & (tp <= d.t1))
+                    out[key] = StreamPrediction(R_model, measured=m, inside=(tp >= d.t0) & (tp <= d.t1))
             else:
-                w = predict_imu_gyro(self._own_segment(w_all, p.imu.segments, which), self.calib.R_sb()[which])
+                w = predict_imu_gyro(self._own_segment(w_all, p.imu.segments, which), R_sb[which])
                 for key, w_hat in zip(imu_keys, w.split(sizes)):
                     tp = plan.t_phone[key]
                     out[key] = StreamPrediction(w_hat, inside=(tp >= d.t0) & (tp <= d.t1))
@@ -297,9 +302,12 @@ class FusionModel(nn.Module):
         col = torch.tensor([segs.index(s) for s in self.imu_segments])[imu]
         return X[torch.arange(len(imu)), col]
 
-    def imu_attitude_from_sensor(self, imu: Tensor, t_phone: Tensor, R_nps: Tensor) -> Tensor:
-        """The sensor's reading mapped onto its segment in {n}: R_nn'(t) R_n's R_sb (paper eq. 4)."""
-        return self.calib.R_nn_prime(imu, t_phone) @ R_nps @ self.calib.R_sb()[imu]
+    def imu_attitude_from_sensor(self, imu: Tensor, t_phone: Tensor, R_nps: Tensor,
+                                 R_sb: Tensor | None = None) -> Tensor:
+        """The sensor's reading mapped onto its segment in {n}: R_nn'(t) R_n's R_sb (paper eq. 4).
+        ``R_sb``: the calibration's R_sb() when the caller already has it."""
+        R_sb = self.calib.R_sb() if R_sb is None else R_sb
+        return self.calib.R_nn_prime(imu, t_phone) @ R_nps @ R_sb[imu]
 
     def segment_orientation(self, m: int, t_phone: Tensor) -> Tensor:
         """Model R_nb (N, 3, 3) of IMU m's segment at phone times."""
