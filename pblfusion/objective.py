@@ -96,9 +96,24 @@ class Objective:
         """:meth:`residuals_at` from already made predictions at ``samples``."""
         d = self.data
         out: dict[StreamKey, dict[str, Tensor]] = {}
+        merged: dict[StreamKey, dict[str, Tensor]] = {}
+        # the IMU streams of one kind: one residual over all their rows, split back per stream
+        for kind in (StreamKind.IMU_ATTITUDE, StreamKind.IMU_GYRO):
+            keys = [k for k in pred if k.kind is kind]
+            if len(keys) < 2:
+                continue
+            v = torch.cat([pred[k].value for k in keys])
+            if kind is StreamKind.IMU_ATTITUDE:
+                r = attitude_residual_deg(v, torch.cat([pred[k].measured for k in keys]))
+            else:
+                r = vector_residual_deg_s(v, torch.cat([d.imus[k.imu].w_s[samples[k]] for k in keys]))
+            for k, rk in zip(keys, r.split([len(pred[k].value) for k in keys])):
+                merged[k] = {"r": rk, "inside": pred[k].inside}
         for key, p in pred.items():
             i = samples[key]
-            if key.kind is StreamKind.VIDEO:
+            if key in merged:
+                out[key] = merged[key]
+            elif key.kind is StreamKind.VIDEO:
                 conf = d.conf[i]
                 valid = conf > 0
                 r3, r2 = video_residuals(p.value, p.R_nc, d.kp3d[i], d.kp2d[i], valid, d.camera)
