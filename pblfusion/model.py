@@ -265,7 +265,7 @@ class FusionModel(nn.Module):
                     tp = plan.t_phone[key]
                     out[key] = StreamPrediction(R_model, measured=m, inside=(tp >= d.t0) & (tp <= d.t1))
             else:
-                w = predict_imu_gyro(self._own_segment(w_all, p.imu.segments, which), R_sb[which])
+                w = predict_imu_gyro(self._own_segment(w_all, p.imu.segments, which), torch.index_select(R_sb, 0, which))
                 for key, w_hat in zip(imu_keys, w.split(sizes)):
                     tp = plan.t_phone[key]
                     out[key] = StreamPrediction(w_hat, inside=(tp >= d.t0) & (tp <= d.t1))
@@ -300,14 +300,17 @@ class FusionModel(nn.Module):
     def _own_segment(self, X: Tensor, segs: tuple[str, ...], imu: Tensor) -> Tensor:
         """Each row's own IMU segment of a per-segment result X (N, len(segs), ...) -> (N, ...)."""
         col = torch.tensor([segs.index(s) for s in self.imu_segments])[imu]
-        return X[torch.arange(len(imu)), col]
+        # one index_select of the flattened rows (its backward, index_add, is much faster on a CPU than
+        # advanced indexing's accumulate-put)
+        flat = X.reshape(X.shape[0] * X.shape[1], *X.shape[2:])
+        return torch.index_select(flat, 0, torch.arange(len(imu)) * X.shape[1] + col)
 
     def imu_attitude_from_sensor(self, imu: Tensor, t_phone: Tensor, R_nps: Tensor,
                                  R_sb: Tensor | None = None) -> Tensor:
         """The sensor's reading mapped onto its segment in {n}: R_nn'(t) R_n's R_sb (paper eq. 4).
         ``R_sb``: the calibration's R_sb() when the caller already has it."""
         R_sb = self.calib.R_sb() if R_sb is None else R_sb
-        return self.calib.R_nn_prime(imu, t_phone) @ R_nps @ R_sb[imu]
+        return self.calib.R_nn_prime(imu, t_phone) @ R_nps @ torch.index_select(R_sb, 0, imu)
 
     def segment_orientation(self, m: int, t_phone: Tensor) -> Tensor:
         """Model R_nb (N, 3, 3) of IMU m's segment at phone times."""

@@ -245,6 +245,7 @@ class BodyModel(nn.Module):
                 site_pos=torch.tensor(pos, dtype=torch.float64))
         self._trees: dict = {}
         self._subtrees64: dict = {}
+        self._picks: dict = {}  # (segments, id(subtree)) -> the segments' columns of segment_kinematics
         self.coordinate_ranges = torch.tensor(
             np.stack([m.joint(n).range for n in COORDINATE_NAMES]), dtype=torch.float64)  #: (40, 2)
         self.is_translation = torch.tensor([n in TRANSLATION_COORDINATES for n in COORDINATE_NAMES])
@@ -297,11 +298,14 @@ class BodyModel(nn.Module):
             _check(qdot, "qdot", (N_COORD,))
             qd = qdot.reshape(Bsz, N_COORD)
         _, R, _, w = kernel.forward_kinematics(t, q.reshape(Bsz, N_COORD), qd, seg, None, positions=False)
-        pick = torch.tensor([list(SEGMENT_NAMES[i] for i in t.segment_index).index(s) for s in segments])
-        R = R[:, pick]
-        R = R.reshape(*lead, len(segments), 3, 3)
+        pick = self._picks.get((segments, id(t)))
+        if pick is None:
+            names = [SEGMENT_NAMES[i] for i in t.segment_index]
+            pick = self._picks[(segments, id(t))] = torch.tensor([names.index(s) for s in segments], device=q.device)
+        # index_select, not advanced indexing: its backward (index_add) is much faster on a CPU
+        R = torch.index_select(R, 1, pick).reshape(*lead, len(segments), 3, 3)
         if w is not None:
-            w = w[:, pick].reshape(*lead, len(segments), 3)
+            w = torch.index_select(w, 1, pick).reshape(*lead, len(segments), 3)
         return R, w
 
     def neutral_pose(self, dtype: torch.dtype = torch.float32) -> Tensor:
