@@ -91,20 +91,15 @@ class _Pass:
 @dataclass
 class PredictPlan:
     """:meth:`FusionModel.predict_gather`'s result: the samples, the IMU rows' phone times, and per
-    pass (plain, rated) the evaluated camera and the body-model calls to make.
-
-    The IMU rows of both passes are one body-model call (``imu``: the plain pass's rows first, with
-    zero rates, then the rated pass's), split back into the passes' ``imu`` calls by
-    :meth:`FusionModel.predict_scatter`: one kinematics pass over the IMU subtree instead of two."""
+    pass (plain, rated) the evaluated camera and the body-model calls to make."""
 
     samples: Mapping
     t_phone: dict
     passes: dict = field(default_factory=dict)
-    imu: KinematicsCall | None = None
 
     @property
     def calls(self) -> list[KinematicsCall]:
-        return [c for p in self.passes.values() for c in p.video.values()] + ([self.imu] if self.imu else [])
+        return [c for p in self.passes.values() for c in [*p.video.values(), *([p.imu] if p.imu else [])]]
 
 
 class FusionModel(nn.Module):
@@ -211,12 +206,6 @@ class FusionModel(nn.Module):
                 p.imu_keys, p.which, p.sizes = imu_keys, which, [len(qs[k]) for k in imu_keys]
                 p.imu = KinematicsCall(self, "segments", q[len(q) - n:], qd[len(qd) - n:] if rates else None, segs)
             plan.passes[rates] = p
-        imus = [p.imu for p in plan.passes.values() if p.imu is not None]
-        if len(imus) == 1:
-            plan.imu = imus[0]
-        elif imus:  # both passes: one call, rows of the plain pass with zero rates (their w is unused)
-            qd = torch.cat([c.qd if c.qd is not None else torch.zeros_like(c.q) for c in imus])
-            plan.imu = KinematicsCall(self, "segments", torch.cat([c.q for c in imus]), qd, segs)
         return plan
 
     def run_kinematics(self, calls: list[KinematicsCall]) -> None:
@@ -231,12 +220,6 @@ class FusionModel(nn.Module):
         """The streams' predictions from a :class:`PredictPlan` whose kinematics calls were made."""
         d, samples = self.data, plan.samples
         out: dict[StreamKey, StreamPrediction] = {}
-        imus = [p.imu for p in plan.passes.values() if p.imu is not None]
-        if plan.imu is not None and not any(plan.imu is c for c in imus):  # the merged call: split it back per pass
-            R_all, w_all = plan.imu.result
-            sizes = [len(c.q) for c in imus]
-            for c, R, w in zip(imus, R_all.split(sizes), w_all.split(sizes)):
-                c.result = (R, w if c.qd is not None else None)
         R_sb = None
         for rates, p in plan.passes.items():
             for key in p.cam_keys:

@@ -84,9 +84,8 @@ def test_one_batched_step_is_each_trials_own_step(two_trials, tmp_path, body):
         recs_batch = bf.one_step()
     finally:
         del body.forward, body.segment_kinematics
-    # one body-model call per kind for both trials: video keypoints, and the IMU rows (plain and with
-    # rates: one call, FusionModel.predict_gather)
-    assert calls == {"forward": 1, "segment_kinematics": 1}
+    # one body-model call per kind for both trials: video keypoints, IMU rows plain, IMU rows with rates
+    assert calls == {"forward": 1, "segment_kinematics": 2}
     assert set(recs_batch) == {0, 1}
     worst = worst_max = 0.0
     for k, (fa, fb) in enumerate(zip(alone, batched)):
