@@ -282,11 +282,11 @@ class FusionModel(nn.Module):
 
     def _own_segment(self, X: Tensor, segs: tuple[str, ...], imu: Tensor) -> Tensor:
         """Each row's own IMU segment of a per-segment result X (N, len(segs), ...) -> (N, ...)."""
-        col = torch.tensor([segs.index(s) for s in self.imu_segments])[imu]
+        col = torch.tensor([segs.index(s) for s in self.imu_segments], device=imu.device)[imu]
         # one index_select of the flattened rows (its backward, index_add, is much faster on a CPU than
         # advanced indexing's accumulate-put)
         flat = X.reshape(X.shape[0] * X.shape[1], *X.shape[2:])
-        return torch.index_select(flat, 0, torch.arange(len(imu)) * X.shape[1] + col)
+        return torch.index_select(flat, 0, torch.arange(len(imu), device=imu.device) * X.shape[1] + col)
 
     def imu_attitude_from_sensor(self, imu: Tensor, t_phone: Tensor, R_nps: Tensor,
                                  R_sb: Tensor | None = None) -> Tensor:

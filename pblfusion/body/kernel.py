@@ -18,6 +18,9 @@ The angular velocity is exact (DESIGN §4), with no autodiff through the tree: i
 ``vee(R^T dR/dt)`` and ``mujoco.mj_objectVelocity``. Gathers use ``index_select`` (its backward,
 ``index_add_``, is several times faster on a CPU than advanced indexing's accumulate-put), and the 87
 keypoints are one GEMM over the segment poses.
+
+The world frames (stages 1 and 2, :func:`world_frames`) are differentiated by an analytic backward
+(:mod:`pblfusion.body.kernel_backward`), not by autograd through the chain and tree products.
 """
 
 from __future__ import annotations

@@ -42,13 +42,13 @@ def _constants(tree: Tree) -> dict:
     if hit is not None and hit[0] is tree:
         return hit[1]
     _, _, _, slide_s, hinge_s, _ = _slot_constants(tree)
-    d2p = tree.depth_to_public
+    d2p, c2d = tree.depth_to_public, tree.chain_to_depth
+    dev = d2p.device
     inv_d2p = torch.empty_like(d2p)
-    inv_d2p[d2p] = torch.arange(len(d2p))
-    c2d = tree.chain_to_depth
+    inv_d2p[d2p] = torch.arange(len(d2p), device=dev)
     depth_of_chain = torch.empty_like(c2d)
-    depth_of_chain[c2d] = torch.arange(len(c2d))
-    slot_chain = torch.cat([torch.arange(n) for n in tree.chain_len])
+    depth_of_chain[c2d] = torch.arange(len(c2d), device=dev)
+    slot_chain = torch.cat([torch.arange(n, device=dev) for n in tree.chain_len])
     hinge = (hinge_s != 0).any(0).to(hinge_s.dtype)                       # (D, 1)
     slide = (slide_s != 0).any(0).to(slide_s.dtype)
     c = {"inv_d2p": inv_d2p, "slot_depth": depth_of_chain[slot_chain], "axis": hinge_s + slide_s,
