@@ -184,12 +184,15 @@ class FusionModel(nn.Module):
             if not any(g.values()):
                 continue
             cat = lambda rows: torch.cat([t for _, t in rows]) if rows else d.t_video[:0]
-            q, qd, R, w_c = traj.evaluate(cat(g["camera"]), cat(g["both"]), cat(g["coords"]), rates=rates)
             cam_keys = [k for k, _ in g["camera"] + g["both"]]
+            # the rated pass's camera rows are the phone gyro's: w_c only, no R_nc
+            need_R = not rates or any(k.kind is not StreamKind.PHONE_GYRO for k in cam_keys)
+            q, qd, R, w_c = traj.evaluate(cat(g["camera"]), cat(g["both"]), cat(g["coords"]), rates=rates,
+                                          camera_rotation=need_R)
             q_keys = [k for k, _ in g["both"] + g["coords"]]
             cam_sizes = [len(t) for _, t in g["camera"] + g["both"]]
             q_sizes = [len(t) for _, t in g["both"] + g["coords"]]
-            Rs = dict(zip(cam_keys, R.split(cam_sizes)))
+            Rs = dict(zip(cam_keys, R.split(cam_sizes))) if R is not None else {}
             qs = dict(zip(q_keys, q.split(q_sizes)))
             ws = dict(zip(cam_keys, w_c.split(cam_sizes))) if rates else {}
             p = _Pass(cam_keys, Rs, ws)
@@ -217,6 +220,7 @@ class FusionModel(nn.Module):
         """The streams' predictions from a :class:`PredictPlan` whose kinematics calls were made."""
         d, samples = self.data, plan.samples
         out: dict[StreamKey, StreamPrediction] = {}
+        R_sb = None
         for rates, p in plan.passes.items():
             for key in p.cam_keys:
                 if key.kind is StreamKind.VIDEO:
@@ -232,15 +236,19 @@ class FusionModel(nn.Module):
                 continue
             imu_keys, which, sizes = p.imu_keys, p.which, p.sizes
             R_all, w_all = p.imu.result
+            if R_sb is None:
+                R_sb = self.calib.R_sb()  # once for both passes
             if not rates:
                 R_nb = self._own_segment(R_all, p.imu.segments, which)
-                for key, R_model in zip(imu_keys, R_nb.split(sizes)):
+                # every IMU's readings mapped onto its segment in one call (rows in imu_keys' order)
+                tp_all = torch.cat([plan.t_phone[k] for k in imu_keys])
+                R_nps = torch.cat([d.imus[k.imu].R_nps[samples[k]] for k in imu_keys])
+                meas = self.imu_attitude_from_sensor(which, tp_all.clamp(d.t0, d.t1), R_nps, R_sb)
+                for key, R_model, m in zip(imu_keys, R_nb.split(sizes), meas.split(sizes)):
                     tp = plan.t_phone[key]
-                    meas = self.imu_attitude_from_sensor(torch.full((len(tp),), key.imu, dtype=torch.long),
-                                                         tp.clamp(d.t0, d.t1), d.imus[key.imu].R_nps[samples[key]])
-                    out[key] = StreamPrediction(R_model, measured=meas, inside=(tp >= d.t0) & (tp <= d.t1))
+                    out[key] = StreamPrediction(R_model, measured=m, inside=(tp >= d.t0) & (tp <= d.t1))
             else:
-                w = predict_imu_gyro(self._own_segment(w_all, p.imu.segments, which), self.calib.R_sb()[which])
+                w = predict_imu_gyro(self._own_segment(w_all, p.imu.segments, which), torch.index_select(R_sb, 0, which))
                 for key, w_hat in zip(imu_keys, w.split(sizes)):
                     tp = plan.t_phone[key]
                     out[key] = StreamPrediction(w_hat, inside=(tp >= d.t0) & (tp <= d.t1))
@@ -274,12 +282,18 @@ class FusionModel(nn.Module):
 
     def _own_segment(self, X: Tensor, segs: tuple[str, ...], imu: Tensor) -> Tensor:
         """Each row's own IMU segment of a per-segment result X (N, len(segs), ...) -> (N, ...)."""
-        col = torch.tensor([segs.index(s) for s in self.imu_segments])[imu]
-        return X[torch.arange(len(imu)), col]
+        col = torch.tensor([segs.index(s) for s in self.imu_segments], device=imu.device)[imu]
+        # one index_select of the flattened rows (its backward, index_add, is much faster on a CPU than
+        # advanced indexing's accumulate-put)
+        flat = X.reshape(X.shape[0] * X.shape[1], *X.shape[2:])
+        return torch.index_select(flat, 0, torch.arange(len(imu), device=imu.device) * X.shape[1] + col)
 
-    def imu_attitude_from_sensor(self, imu: Tensor, t_phone: Tensor, R_nps: Tensor) -> Tensor:
-        """The sensor's reading mapped onto its segment in {n}: R_nn'(t) R_n's R_sb (paper eq. 4)."""
-        return self.calib.R_nn_prime(imu, t_phone) @ R_nps @ self.calib.R_sb()[imu]
+    def imu_attitude_from_sensor(self, imu: Tensor, t_phone: Tensor, R_nps: Tensor,
+                                 R_sb: Tensor | None = None) -> Tensor:
+        """The sensor's reading mapped onto its segment in {n}: R_nn'(t) R_n's R_sb (paper eq. 4).
+        ``R_sb``: the calibration's R_sb() when the caller already has it."""
+        R_sb = self.calib.R_sb() if R_sb is None else R_sb
+        return self.calib.R_nn_prime(imu, t_phone) @ R_nps @ torch.index_select(R_sb, 0, imu)
 
     def segment_orientation(self, m: int, t_phone: Tensor) -> Tensor:
         """Model R_nb (N, 3, 3) of IMU m's segment at phone times."""
