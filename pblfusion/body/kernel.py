@@ -18,6 +18,9 @@ The angular velocity is exact (DESIGN §4), with no autodiff through the tree: i
 ``vee(R^T dR/dt)`` and ``mujoco.mj_objectVelocity``. Gathers use ``index_select`` (its backward,
 ``index_add_``, is several times faster on a CPU than advanced indexing's accumulate-put), and the 87
 keypoints are one GEMM over the segment poses.
+
+The world frames (stages 1 and 2, :func:`world_frames`) are differentiated by an analytic backward
+(:mod:`pblfusion.body.kernel_backward`), not by autograd through the chain and tree products.
 """
 
 from __future__ import annotations
@@ -125,70 +128,27 @@ def forward_kinematics(tree: Tree, q: Tensor, qdot: Tensor | None = None,
         velocity in segment axes, or None. Segments in public order.
 
     Inside, every quantity is batch-last (rotations (3, 3, n, B), vectors (3, n, B)), so each 3x3
-    product is elementwise work over contiguous rows (:func:`_mm`).
+    product is elementwise work over contiguous rows (:func:`_mm`). The world frames of the segments
+    (:func:`world_frames`) are one autograd node with an analytic backward
+    (:mod:`pblfusion.body.kernel_backward`: world joint axes and lever arms); the gathers before it and
+    the keypoints and body-axes angular velocities after it are ordinary autograd.
     """
+    from .kernel_backward import WorldFrames
+
     Bsz = q.shape[0]
-    # ---- stage 1: joint chains, chain order -------------------------------------------------------
-    # One gather of every chain slot's coordinate (slot order: step k, then segment); the local
-    # rotations and translations of all slots are computed at once, then split per step (split/cat
-    # instead of slicing keeps the backward free of zero-fills).
-    sizes = list(tree.chain_len)
-    A_s, B_s, C_s, slide_s, hinge_s, pos_s = _slot_constants(tree)
+    _, _, _, _, _, pos_s = _slot_constants(tree)
     q_s = take(q.T, 0, tree.slot_dof)                                     # (D, B)
-    R_locs = (A_s + torch.sin(q_s) * B_s + (1.0 - torch.cos(q_s)) * C_s).split(sizes, dim=2)  # B = C = 0 for slides
-    cols = []  # t (translation) and v (angular velocity) share every rotation they are multiplied by,
-    # so they travel together as the columns of one (3, 1|2, n, B) tensor: one product, not two.
+    qd_s = take(qdot.T, 0, tree.slot_dof) if qdot is not None else None
+    pos = None
     if positions:
         pos = pos_s
         if seg_scale is not None:
             ps = take(seg_scale, -1, tree.slot_pos_segment)               # (D,) or (B, D)
             pos = pos_s * (ps[:, None] if ps.dim() == 1 else ps.T)
-        cols.append((pos + slide_s * q_s).expand(3, -1, Bsz))
-    if qdot is not None:
-        cols.append(hinge_s * take(qdot.T, 0, tree.slot_dof))
-    TV_locs = torch.stack(cols, dim=1).split(sizes, dim=2) if cols else None
-    R = TV = None
-    done_R, done_TV = [], []
-    for k, n in enumerate(sizes):
-        if k > 0 and n < sizes[k - 1]:  # segments [n, n_prev) finished at step k-1
-            m = sizes[k - 1] - n
-            R, Rd = R.split([n, m], dim=2)
-            done_R.append(Rd)
-            if TV is not None:
-                TV, TVd = TV.split([n, m], dim=2)
-                done_TV.append(TVd)
-        if k == 0:
-            R, TV = R_locs[0], (TV_locs[0] if TV_locs is not None else None)
-        else:
-            if TV is not None:
-                TV = TV + _mm(R, TV_locs[k])
-            R = _mm(R, R_locs[k])
-    done_R.append(R)
-    if TV is not None:
-        done_TV.append(TV)
-    if TV is None:
-        return _tree_rotations_only(tree, done_R)
-    # chain order, then depth order
-    c2d = tree.chain_to_depth
-    R_j = take(torch.cat(done_R[::-1], dim=2), 2, c2d)
-    TV_j = take(torch.cat(done_TV[::-1], dim=2), 2, c2d)
-
-    # ---- stage 2: segment tree, depth order -------------------------------------------------------
-    lsz = [b - a for a, b in tree.levels]
-    R_l, TV_l = R_j.split(lsz, dim=2), TV_j.split(lsz, dim=2)
-    Rs, TVs = [R_l[0]], [TV_l[0]]
-    for li in range(1, len(lsz)):
-        a, b = tree.levels[li]
-        par = tree.parent_in_level[a:b]
-        Rp = take(Rs[-1], 2, par)
-        TVs.append(take(TVs[-1], 2, par) + _mm(Rp, TV_l[li]))
-        Rs.append(_mm(Rp, R_l[li]))
-    d2p = tree.depth_to_public
-    R_s = take(torch.cat(Rs, dim=2), 2, d2p)                              # (3, 3, S, B)
-    TV_n = take(torch.cat(TVs, dim=2), 2, d2p)                            # (3, c, S, B)
+    R_s, TV_n = WorldFrames.apply(tree, q_s, qd_s, pos)                  # (3, 3, S, B), (3, c, S, B)
     R_nb = R_s.permute(3, 2, 0, 1).contiguous()                           # (B, S, 3, 3)
     if not positions:  # TV holds the angular velocity only
-        return None, R_nb, None, _mtv(R_s, TV_n[:, 0])
+        return None, R_nb, None, (_mtv(R_s, TV_n[:, 0]) if qdot is not None else None)
     p_s = TV_n[:, 0]                                                      # (3, S, B)
     p_nb = p_s.permute(2, 1, 0).contiguous()
     w_b = _mtv(R_s, TV_n[:, 1]) if qdot is not None else None
@@ -219,18 +179,97 @@ def forward_kinematics(tree: Tree, q: Tensor, qdot: Tensor | None = None,
     return keypoints, R_nb, p_nb, w_b
 
 
+def world_frames(tree: Tree, q_s: Tensor, qd_s: Tensor | None, pos: Tensor | None, keep: bool = False):
+    """The segments' world frames from the chain slots' coordinates (no autograd needed inside).
+
+    q_s, qd_s: (D, B) every chain slot's coordinate and rate (slot order), qd_s None without rates;
+    pos: (3, D, 1 | B) every slot's (scaled) origin offset in its parent, None without positions.
+    Returns R (3, 3, S, B) world rotations and TV (3, c, S, B) the columns [p, w] (world position,
+    world angular velocity; c = 0, 1 or 2 as positions / rates are asked for), public order, and, with
+    ``keep``, what the analytic backward needs: per slot the rotation before it within its chain
+    (3, 3, D, B) and the chain's [t, v] after it (3, c, D, B); per segment, depth order, the parent's
+    world frame (R (3, 3, S, B), TV (3, c, S, B)) and the segment's own (R, TV).
+    """
+    Bsz = q_s.shape[1]
+    # ---- stage 1: joint chains, chain order -------------------------------------------------------
+    # The local rotations and translations of all slots are computed at once, then split per step
+    # (split/cat instead of slicing).
+    sizes = list(tree.chain_len)
+    A_s, B_s, C_s, slide_s, hinge_s, _ = _slot_constants(tree)
+    R_locs = (A_s + torch.sin(q_s) * B_s + (1.0 - torch.cos(q_s)) * C_s).split(sizes, dim=2)  # B = C = 0 for slides
+    cols = []  # t (translation) and v (angular velocity) share every rotation they are multiplied by,
+    # so they travel together as the columns of one (3, 1|2, n, B) tensor: one product, not two.
+    if pos is not None:
+        cols.append((pos + slide_s * q_s).expand(3, -1, Bsz))
+    if qd_s is not None:
+        cols.append(hinge_s * qd_s)
+    TV_locs = torch.stack(cols, dim=1).split(sizes, dim=2) if cols else None
+    R = TV = None
+    done_R, done_TV = [], []
+    before_R, after_TV = [], []
+    for k, n in enumerate(sizes):
+        if k > 0 and n < sizes[k - 1]:  # segments [n, n_prev) finished at step k-1
+            m = sizes[k - 1] - n
+            R, Rd = R.split([n, m], dim=2)
+            done_R.append(Rd)
+            if TV is not None:
+                TV, TVd = TV.split([n, m], dim=2)
+                done_TV.append(TVd)
+        if k == 0:
+            R, TV = R_locs[0], (TV_locs[0] if TV_locs is not None else None)
+            if keep:
+                before_R.append(torch.eye(3, dtype=q_s.dtype, device=q_s.device)[:, :, None, None].expand(3, 3, n, Bsz))
+        else:
+            if keep:
+                before_R.append(R)
+            if TV is not None:
+                TV = TV + _mm(R, TV_locs[k])
+            R = _mm(R, R_locs[k])
+        if keep and TV is not None:
+            after_TV.append(TV)
+    done_R.append(R)
+    if TV is not None:
+        done_TV.append(TV)
+    # chain order, then depth order
+    c2d = tree.chain_to_depth
+    R_j = take(torch.cat(done_R[::-1], dim=2), 2, c2d)
+    TV_j = take(torch.cat(done_TV[::-1], dim=2), 2, c2d) if TV is not None else None
+
+    # ---- stage 2: segment tree, depth order -------------------------------------------------------
+    lsz = [b - a for a, b in tree.levels]
+    R_l = R_j.split(lsz, dim=2)
+    TV_l = TV_j.split(lsz, dim=2) if TV_j is not None else None
+    Rs, TVs = [R_l[0]], ([TV_l[0]] if TV_l is not None else None)
+    par_R, par_TV = [], []
+    for li in range(1, len(lsz)):
+        a, b = tree.levels[li]
+        par = tree.parent_in_level[a:b]
+        Rp = take(Rs[-1], 2, par)
+        if TVs is not None:
+            TVp = take(TVs[-1], 2, par)
+            TVs.append(TVp + _mm(Rp, TV_l[li]))
+            if keep:
+                par_TV.append(TVp)
+        Rs.append(_mm(Rp, R_l[li]))
+        if keep:
+            par_R.append(Rp)
+    d2p = tree.depth_to_public
+    R_d = torch.cat(Rs, dim=2)
+    TV_d = torch.cat(TVs, dim=2) if TVs is not None else None
+    R_out = take(R_d, 2, d2p)                                             # (3, 3, S, B)
+    TV_out = take(TV_d, 2, d2p) if TV_d is not None else R_out.new_zeros(3, 0, R_out.shape[2], Bsz)
+    if not keep:
+        return R_out, TV_out, None
+    n0 = lsz[0]
+    eye = torch.eye(3, dtype=q_s.dtype, device=q_s.device)[:, :, None, None].expand(3, 3, n0, Bsz)
+    saved = {"before_R": torch.cat(before_R, dim=2), "par_R": torch.cat([eye, *par_R], dim=2), "R_d": R_d}
+    if TV_d is not None:
+        saved["after_TV"] = torch.cat(after_TV, dim=2)
+        saved["par_TV"] = torch.cat([TV_d.new_zeros(3, TV_d.shape[1], n0, Bsz), *par_TV], dim=2)
+        saved["TV_d"] = TV_d
+    return R_out, TV_out, saved
+
+
 def _mtv(R_s: Tensor, v: Tensor) -> Tensor:
     """Batch-last R^T v: R_s (3, 3, S, B), v (3, S, B) -> (B, S, 3)."""
     return (R_s * v[:, None]).sum(0).permute(2, 1, 0).contiguous()
-
-
-def _tree_rotations_only(tree: Tree, done_R: list[Tensor]):
-    """Stage 2 for rotations alone (``positions=False`` without rates)."""
-    R_j = take(torch.cat(done_R[::-1], dim=2), 2, tree.chain_to_depth)
-    lsz = [b - a for a, b in tree.levels]
-    R_l = R_j.split(lsz, dim=2)
-    Rs = [R_l[0]]
-    for li in range(1, len(lsz)):
-        a, b = tree.levels[li]
-        Rs.append(_mm(take(Rs[-1], 2, tree.parent_in_level[a:b]), R_l[li]))
-    return None, take(torch.cat(Rs, dim=2), 2, tree.depth_to_public).permute(3, 2, 0, 1).contiguous(), None, None
