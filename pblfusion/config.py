@@ -120,6 +120,8 @@ class FitSection:
     warmup_lr: float = 1e-2
     home_model: HomeModel = HomeModel.heading  # R_nn' heading-only, or SLERP of three full rotations
     session: SessionFit = SessionFit.joint     # with trial.dirs: how a session's trials are fitted
+    save_video_phase: bool = False  # fit.mode=video: write video_phase.pt at the sensors' start step
+    start_from: Optional[str] = None  # fit.mode=fusion: a video fit's video_phase.pt to start from
 
 
 @dataclass

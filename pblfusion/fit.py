@@ -55,6 +55,7 @@ from .trial import Trial, TrialError, load_trial
 log = logging.getLogger("pblfusion.fit")
 SAMPLE_TRIAL = Path(__file__).parent / "data" / "sample_trial"
 CHECKPOINT = "checkpoint.pt"
+VIDEO_PHASE = "video_phase.pt"  # fit.save_video_phase: a video fit at the step the sensors would join
 
 
 class FitError(RuntimeError):
@@ -110,6 +111,43 @@ def set_learning_rates(optim: torch.optim.Optimizer, o, step: int, total: int, c
         elif calib_initialised:
             base = o.calib_lr if g["name"] == "calibration" else o.offset_lr
             g["lr"] = exponential_lr(step - calib_start_step, total - calib_start_step, base, base * 0.1)
+
+
+#: keys of the configuration that do not change a fit's arithmetic (fit.start_from compares the rest)
+_NOT_ARITHMETIC = {"mode", "progress", "resume", "skip_if_done", "checkpoint_every", "checkpoint_every_s",
+                   "save_video_phase", "start_from", "residual_chunk", "session"}
+
+
+def _config_differences(a: dict, b: dict, prefix: str = "") -> list[str]:
+    """Dotted keys where two configurations (plain dicts) differ, the fit section's non-arithmetic keys
+    and the trial's location (trial.*: the trial id is compared instead) left out."""
+    out = []
+    for k in sorted(set(a) | set(b)):
+        key = f"{prefix}{k}"
+        if key == "trial" or (prefix == "fit." and k in _NOT_ARITHMETIC):
+            continue
+        x, y = a.get(k), b.get(k)
+        if isinstance(x, dict) and isinstance(y, dict):
+            out += _config_differences(x, y, key + ".")
+        elif x != y:
+            out.append(key)
+    return out
+
+
+def _take_group_state(own: dict, other: dict, name: str) -> dict:
+    """``own`` (an optimiser state dict) with the Adam state and hyper-parameters of group ``name``
+    taken from ``other``, whose group of that name must hold the same number of parameters."""
+    g_own = next(g for g in own["param_groups"] if g["name"] == name)
+    g_oth = next(g for g in other["param_groups"] if g["name"] == name)
+    if len(g_own["params"]) != len(g_oth["params"]):
+        raise ValueError(f"group {name!r}: {len(g_oth['params'])} parameters, this fit has {len(g_own['params'])}")
+    state = dict(own["state"])
+    for mine, theirs in zip(g_own["params"], g_oth["params"]):
+        state.pop(mine, None)
+        if theirs in other["state"]:
+            state[mine] = other["state"][theirs]
+    groups = [{**g_oth, "params": g_own["params"]} if g is g_own else g for g in own["param_groups"]]
+    return {"state": state, "param_groups": groups}
 
 
 class Fitter:
@@ -286,6 +324,49 @@ class Fitter:
         self.plateau = st.get("plateau", {})
         self.objective.sensors_on = self.calib_initialised
 
+    # -- a fusion fit from a video fit's first phase ---------------------------------------------------
+    @property
+    def save_video_phase_now(self) -> bool:
+        """fit.save_video_phase: a video fit has just completed the steps a fusion fit makes before its
+        sensors join (optim.calib_start); its state now is that fusion fit's, bit for bit."""
+        return (self.cfg.fit.save_video_phase and self.cfg.fit.mode is FitMode.video
+                and self.step == self.calib_start_step and not self.done)
+
+    def start_from_video_phase(self, path: Path) -> None:
+        """Continue from a video fit's ``video_phase.pt`` (fit.start_from): the first calib_start steps of
+        a fusion fit are a video fit's (the IMU terms are off, their parameters untouched, the same
+        samples are drawn), so they are not run again. Refused (FitError naming the reason) unless the
+        file is of this trial, of the same configuration apart from fit.mode and keys that do not touch
+        the arithmetic, and stopped exactly where this fit's sensors join; the model's and Adam's state
+        of the video fit's parameters, the sampler's state, the step and the history are taken over."""
+        st = preempt.read_checkpoint(path)  # weights_only=True
+        if self.cfg.fit.mode is not FitMode.fusion or self.step or self.calib_initialised:
+            raise FitError(f"{path}: fit.start_from is for a fusion fit that has not started")
+        if st.get("trial_id") != self.trial.id:
+            raise FitError(f"{path}: of trial {st.get('trial_id')!r}, not {self.trial.id!r}")
+        if st.get("step") != self.calib_start_step:
+            raise FitError(f"{path}: saved at step {st.get('step')}, this fit's sensors join at step "
+                           f"{self.calib_start_step}")
+        mine = self.state()["config"]
+        diff = _config_differences(st.get("config", {}), mine)
+        if diff:
+            raise FitError(f"{path}: its configuration differs from this fit's in {', '.join(diff[:4])}"
+                           + (f" and {len(diff) - 4} more" if len(diff) > 4 else ""))
+        own = self.model.state_dict()
+        missing = [k for k in own if k not in st["model"]]
+        extra = [k for k in st["model"] if k not in own]
+        if extra or any(not k.startswith("calib.") for k in missing):
+            raise FitError(f"{path}: its model does not match this one (missing {missing[:3]}, extra {extra[:3]})")
+        try:
+            self.model.load_state_dict(st["model"], strict=False)
+            self.optim.load_state_dict(_take_group_state(self.optim.state_dict(), st["optim"], "trajectory"))
+        except (RuntimeError, ValueError, KeyError) as e:
+            raise FitError(f"{path}: does not match this fit's model/optimiser ({str(e).splitlines()[0]})") from e
+        self.gen.set_state(st["gen"])
+        self.step, self.history = st["step"], st["history"]
+        self.notes = st["notes"] + [f"steps 0-{self.step - 1} (sensors off) taken from the video fit's {path}"]
+        self.warmed_up, self.plateau = st.get("warmed_up", True), st.get("plateau", {})
+
     # -- warm start ------------------------------------------------------------------------------
     def warmup(self) -> None:
         """Regress the camera and root outputs of the trajectory onto a first guess before the fit.
@@ -388,6 +469,8 @@ class Fitter:
                 if stop["flag"]:
                     raise KeyboardInterrupt
                 rec = self.one_step()
+                if self.save_video_phase_now:
+                    self.save(self.run_dir / VIDEO_PHASE)
                 if rec["step"] % 10 == 0 or self.done:
                     self.history.append(rec)
                     if bar is not None:
@@ -585,6 +668,17 @@ def resumed_fitter(trial: Trial, cfg: FitConfig, run_dir: Path, body: BodyModel 
             moved = preempt.quarantine(ck, str(e))
             fitter = Fitter(trial, cfg, run_dir, fitter.body)  # a failed load may have half-filled the model
             fitter.notes.append(f"{e}; moved aside to {moved.name}, fitted from the beginning")
+    if cfg.fit.start_from and cfg.fit.mode is FitMode.fusion and fitter.step == 0:
+        src = Path(cfg.fit.start_from)
+        if not src.is_file():
+            fitter.notes.append(f"fit.start_from: {src} does not exist (yet); fitted from the beginning")
+        else:
+            try:
+                fitter.start_from_video_phase(src)
+                log.info("started from the video phase %s at step %d", src, fitter.step)
+            except (FitError, preempt.CorruptCheckpoint) as e:
+                fitter = Fitter(trial, cfg, run_dir, fitter.body)
+                fitter.notes.append(f"fit.start_from not used ({e}); fitted from the beginning")
     return fitter
 
 

@@ -75,11 +75,16 @@ def fit_command(trials_dir: Path, fits_dir: Path, names: list[str], *, modes: st
                f"hydra.sweep.dir={fits_dir}", "hydra.sweep.subdir=${fit.mode}_${experiment.name}",
                "hydra.output_subdir=null"]
     else:
-        cmd = [sys.executable, "-m", "pblfusion.fit", "-m",
-               f"trial.root={trials_dir}", "trial.name=" + ",".join(names),
-               f"fit.mode={modes}", f"experiment={experiments}",
+        # the modes outermost, so with video listed first every video job is dispatched before any
+        # fusion job: a fusion fit's first phase (sensors off) is its trial's video fit's, bit for bit,
+        # and starts from that fit's video_phase.pt when it is there (else from the beginning)
+        cmd = [sys.executable, "-m", "pblfusion.fit", "-m", f"fit.mode={modes}",
+               f"trial.root={trials_dir}", "trial.name=" + ",".join(names), f"experiment={experiments}",
                "fit.progress=false", "fit.threads=1",
                f"hydra.sweep.dir={fits_dir}", "hydra.sweep.subdir=${trial.name}/${fit.mode}_${experiment.name}"]
+        if {"video", "fusion"} <= set(modes.split(",")):
+            cmd += ["fit.save_video_phase=true",
+                    f"fit.start_from={fits_dir}/${{trial.name}}/video_${{experiment.name}}/video_phase.pt"]
     if steps is not None:
         cmd.append(f"fit.steps={steps}")
     if not launcher_given:

@@ -46,6 +46,9 @@ fit:
   warmup_steps: 150           # warm start of camera + root onto phone attitude / detections (decisions.md)
   warmup_lr: 1.0e-2
   home_model: heading         # heading: R_nn' = Rz(psi(t)); full: SLERP of three learned full rotations (home_model.py)
+  save_video_phase: false     # fit.mode=video: also write video_phase.pt, the fit at the step the sensors would join
+  start_from: null            # fit.mode=fusion: a video fit's video_phase.pt (same trial and config but fit.mode):
+                              # its first calib_start steps are this fit's, bit for bit, so they are skipped
   session: joint              # with trial.dirs: joint = a session's trials share body scale, marker offsets and R_sb
                               # per sensor set (pblfusion/session.py); separate = every trial alone, one
                               # after another; batch = every trial alone, all in one loop (pblfusion/batch.py)
