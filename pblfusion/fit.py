@@ -294,13 +294,17 @@ class Fitter:
                               f"max {self.max_steps})")
 
     # -- checkpoints ------------------------------------------------------------------------------
+    def config_dict(self) -> dict:
+        """This fit's configuration as plain values (what checkpoints store)."""
+        if isinstance(self.cfg, DictConfig):
+            return OmegaConf.to_container(self.cfg, enum_to_str=True)
+        return OmegaConf.to_container(OmegaConf.structured(self.cfg), enum_to_str=True)
+
     def state(self) -> dict:
         return {"step": self.step, "model": self.model.state_dict(), "optim": self.optim.state_dict(),
                 "gen": self.gen.get_state(), "history": self.history, "notes": self.notes,
                 "calib_initialised": self.calib_initialised, "warmed_up": self.warmed_up, "trial_id": self.trial.id,
-                "plateau": self.plateau,
-                "config": OmegaConf.to_container(OmegaConf.structured(self.cfg), enum_to_str=True)
-                if not isinstance(self.cfg, DictConfig) else OmegaConf.to_container(self.cfg, enum_to_str=True)}
+                "plateau": self.plateau, "config": self.config_dict()}
 
     def save(self, path: Path | None = None) -> Path:
         path = path or self.run_dir / CHECKPOINT
@@ -347,8 +351,7 @@ class Fitter:
         if st.get("step") != self.calib_start_step:
             raise FitError(f"{path}: saved at step {st.get('step')}, this fit's sensors join at step "
                            f"{self.calib_start_step}")
-        mine = self.state()["config"]
-        diff = _config_differences(st.get("config", {}), mine)
+        diff = _config_differences(st.get("config", {}), self.config_dict())
         if diff:
             raise FitError(f"{path}: its configuration differs from this fit's in {', '.join(diff[:4])}"
                            + (f" and {len(diff) - 4} more" if len(diff) > 4 else ""))

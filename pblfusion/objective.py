@@ -96,11 +96,11 @@ class Objective:
         """:meth:`residuals_at` from already made predictions at ``samples``."""
         d = self.data
         out: dict[StreamKey, dict[str, Tensor]] = {}
-        merged: dict[StreamKey, dict[str, Tensor]] = {}
+        imu: dict[StreamKey, dict[str, Tensor]] = {}
         # the IMU streams of one kind: one residual over all their rows, split back per stream
         for kind in (StreamKind.IMU_ATTITUDE, StreamKind.IMU_GYRO):
             keys = [k for k in pred if k.kind is kind]
-            if len(keys) < 2:
+            if not keys:
                 continue
             v = torch.cat([pred[k].value for k in keys])
             if kind is StreamKind.IMU_ATTITUDE:
@@ -108,11 +108,11 @@ class Objective:
             else:
                 r = vector_residual_deg_s(v, torch.cat([d.imus[k.imu].w_s[samples[k]] for k in keys]))
             for k, rk in zip(keys, r.split([len(pred[k].value) for k in keys])):
-                merged[k] = {"r": rk, "inside": pred[k].inside}
+                imu[k] = {"r": rk, "inside": pred[k].inside}
         for key, p in pred.items():
             i = samples[key]
-            if key in merged:
-                out[key] = merged[key]
+            if key in imu:
+                out[key] = imu[key]
             elif key.kind is StreamKind.VIDEO:
                 conf = d.conf[i]
                 valid = conf > 0
@@ -120,12 +120,8 @@ class Objective:
                 out[key] = {"r3": r3, "r2": r2, "conf": conf, "valid": valid}
             elif key.kind is StreamKind.PHONE_ATTITUDE:
                 out[key] = {"r": attitude_residual_deg(p.value, d.R_nc_meas[i])}
-            elif key.kind is StreamKind.PHONE_GYRO:
-                out[key] = {"r": vector_residual_deg_s(p.value, d.w_c[i])}
-            elif key.kind is StreamKind.IMU_ATTITUDE:
-                out[key] = {"r": attitude_residual_deg(p.value, p.measured), "inside": p.inside}
             else:
-                out[key] = {"r": vector_residual_deg_s(p.value, d.imus[key.imu].w_s[i]), "inside": p.inside}
+                out[key] = {"r": vector_residual_deg_s(p.value, d.w_c[i])}  # the phone gyro
         return out
 
     # -- training -----------------------------------------------------------------------------
